@@ -14,7 +14,10 @@ row says 15. Columns:
   fuel, of the deviation after the last iteration against the uncompensated run (and, in
   the JSON, against run 0);
 - 2 s: the worst 2-s window of battery-power deviation of any run, against the same window
-  of run 0 (> 1: some run was worse there than the first).
+  of run 0 (> 1: some run was worse there than the first), over the windows in which run 0
+  deviates by at least JUDGED_W (where run 0 is all but exact, e.g. at standstill, a ratio
+  says nothing: the JSON keeps that ratio over all windows as worst_2s_window_all); and the
+  largest excess of a window's deviation over run 0's in kW (2 s kW), over all windows.
 
 Also the wall time of a 15-iteration `idhil demo`.
 
@@ -44,6 +47,7 @@ from idhil.runtime.config import schema as config
 
 DEVIATIONS = ("P_batt_des", "P_eng_dmd", "P_gen", "P_batt", "v_kph", "SOC_pct", "fuel_g")
 WINDOW_S = 2.0
+JUDGED_W = 100.0  # [W] run 0's window deviation from which a ratio to it is judged
 
 
 def scenario(name: str, preset: str | None = None, iterations: int = 10, **changes: Any
@@ -57,10 +61,12 @@ SCENARIOS = [
     scenario("  no predictor", predictor="none"),
     scenario("  extrapolating predictor", predictor="extrapolate"),
     scenario("  forecast stride 2 steps (4 model steps)", forecast_stride_steps=2),
+    scenario("  forecast holding the generator's power", generator_lag=0.0),
     scenario("  sensor noise alone (no run-to-run variation)", rig={
         "soc0_variation": 0.0, "cell_temperature_variation_k": 0.0, "rc_v0_variation_v": 0.0,
         "engine_torque_variation": 0.0}),
     scenario("ringing (stiff driver, Fig. 12)", "ringing"),
+    scenario("  forecast holding the generator's power", "ringing", generator_lag=0.0),
     scenario("ringing, paper P law kp 0.5 on P_batt_des", "paper-ringing", 15),
     scenario("paper P law kp 0.5 on P_batt_des", "paper", 15),
     scenario("4x delay (gamma mean 280 ms, std 40)", delay="gamma:mean=280,std=40"),
@@ -76,6 +82,9 @@ def build(sc: dict[str, Any]) -> config.Config:
     ch = dict(sc["changes"])
     if "delay" in ch:
         cfg = config.with_overrides(cfg, delay=ch.pop("delay"))
+    if "generator_lag" in ch:
+        cfg = replace(cfg, vehicle_site=replace(
+            cfg.vehicle_site, forecast_generator_lag_s=ch.pop("generator_lag")))
     if ch.pop("ideal", False):
         cfg = replace(cfg, rig=replace(cfg.rig, ideal=True))
     cfg = replace(cfg, rig=replace(cfg.rig, **ch.pop("rig", {})))
@@ -126,7 +135,10 @@ def run_row(sc: dict[str, Any]) -> dict[str, Any]:
     down_run0 = {k: 1.0 - last["reference_rms"][k] / s[0]["reference_rms"][k]
                  for k in DEVIATIONS if s[0]["reference_rms"][k] > 0}
     first = per_run[0]
-    worst_window = max(float(np.max(w / np.maximum(first, 1.0))) for w in per_run[1:])
+    judged = first >= JUDGED_W
+    worst_window = max(float(np.max(w[judged] / first[judged])) for w in per_run[1:])
+    worst_all = max(float(np.max(w / np.maximum(first, 1.0))) for w in per_run[1:])
+    worst_excess = max(float(np.max(w - first)) for w in per_run[1:]) / 1e3
     marks = sorted({1, 5, sc["iterations"]})
     return {
         "name": sc["name"], "preset": sc["preset"], "changes": sc["changes"],
@@ -140,6 +152,8 @@ def run_row(sc: dict[str, Any]) -> dict[str, Any]:
                       "last": last["reference_rms"]["P_batt"] / 1e3},
         "down": down, "down_vs_run0": down_run0,
         "worst_2s_window": worst_window,
+        "worst_2s_window_all": worst_all,
+        "worst_2s_excess_kw": worst_excess,
         "guard_events": sum(len(x["guard_events"]) for x in s),
         "wall_s": time.perf_counter() - t0,
     }
@@ -156,7 +170,8 @@ def demo_wall() -> float:
 def markdown(rows: list[dict[str, Any]]) -> str:
     """The README's table of the rows."""
     head = ("| scenario | E/E0 @1 | @5 | @last | E Internet | floor | rise | P_batt dev kW: "
-            "uncompensated | run 0 | last | down: P_batt | least (signal) | guard |")
+            "uncompensated | run 0 | last | down: P_batt | least (signal) | 2 s window vs run 0 "
+            "| guard |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
         e, kw = r["E_ratio"], r["P_batt_kw"]
@@ -167,6 +182,7 @@ def markdown(rows: list[dict[str, Any]]) -> str:
             f"{r['E_ratio_internet']:.3f} | {r['floor_ratio']:.3f} | {r['worst_rise']:.0%} | "
             f"{kw['uncompensated']:.2f} | {kw['run0']:.2f} | {kw['last']:.2f} | "
             f"{r['down']['P_batt']:.0%} | {r['down'][least]:.0%} ({least}) | "
+            f"{r['worst_2s_window']:.2f}x, +{r['worst_2s_excess_kw']:.2f} kW | "
             f"{r['guard_events']} |")
     return "\n".join(lines)
 
@@ -190,7 +206,7 @@ def main() -> None:
     out = sys.stderr if args.json else sys.stdout
     print(f"{'scenario':<44} {'E/E0@1':>6} {'@5':>6} {'@last':>6} {'E_int':>6} {'floor':>6} "
           f"{'rise':>6} {'P_batt kW: hold':>15} {'run 0':>6} {'last':>6} {'down':>6} "
-          f"{'2 s':>5}", file=out)
+          f"{'2 s':>5} {'2 s kW':>6}", file=out)
     for r in rows:
         e = r["E_ratio"]
         last = e[str(r["iterations"])]
@@ -200,7 +216,8 @@ def main() -> None:
         print(f"{name:<44} {e['1']:6.3f} {e['5']:6.3f} {last:6.3f} "
               f"{r['E_ratio_internet']:6.3f} {r['floor_ratio']:6.3f} {r['worst_rise']:6.1%} "
               f"{kw['uncompensated']:15.3f} {kw['run0']:6.3f} {kw['last']:6.3f} "
-              f"{worst_down:6.1%} {r['worst_2s_window']:5.2f}", file=out)
+              f"{worst_down:6.1%} {r['worst_2s_window']:5.2f} {r['worst_2s_excess_kw']:6.2f}",
+              file=out)
     print(f"15-iteration demo wall time: {demo:.1f} s; benchmark {bench_wall:.0f} s", file=out)
     if args.markdown:
         print(markdown(rows), file=out)

@@ -107,10 +107,16 @@ class VehicleSiteConfig:
         fmu_direct_feedthrough: the FMU's outputs answer its inputs within the step (the
             zero-delay reference then saves and restores its state); false: they answer a
             step later and nothing is saved. Default: true, as the built-in vehicle.
+        forecast_generator_lag_s: [s] the first-order lag with which the built-in vehicle's
+            forecast of P_batt_des (ilc.predictor = "forecast") expects the generator's
+            power to follow the demand it sent; 0: the generator holds its power over the
+            horizon. Default: fitted to the engine rig's response (a 7-step forecast of
+            P_gen errs least with 0.2-0.3 s: 0.51 kW RMS against 0.75 kW held).
     """
 
     regen_fade_m_s: float = 1.5
     regen_max_w: float = 120e3
+    forecast_generator_lag_s: float = 0.25
     fmu: str = ""
     fmu_variables: dict[str, str] = field(default_factory=dict)
     fmu_direct_feedthrough: bool = True

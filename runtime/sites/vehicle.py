@@ -16,6 +16,7 @@ is capped so that regenerated plus generated power stays within what the pack ac
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,6 +35,7 @@ class VehicleSiteState:
     driver: DriverState
     pms: FdpdState
     heat_index: float
+    gen_model: float = 0.0  # [W] P_eng_dmd through the generator's expected lag (`forecast`)
 
 
 OUTPUTS = (
@@ -60,9 +62,12 @@ class VehicleSite:
         regen_max_w: float,
         forecast_steps: int = 0,
         forecast_substeps: int = 2,
+        generator_lag_s: float = 0.0,
     ) -> None:
         """`forecast_steps` H > 0: each step also forecasts P_batt_des H steps ahead
-        (`forecast`), in `forecast_substeps` model steps; 0: the forecast is the value now."""
+        (`forecast`), in `forecast_substeps` model steps, expecting the generator's power to
+        follow its demand with a first-order lag of `generator_lag_s` (0: held as it is);
+        forecast_steps 0: the forecast is the value now."""
         self.v_ref = [float(x) for x in v_ref]
         self.steps = len(self.v_ref)
         self.dt = dt
@@ -72,6 +77,10 @@ class VehicleSite:
         self.lp_gain = power_management.lowpass_gain(pms, dt)
         self.forecast_steps = forecast_steps
         self.forecast_substeps = max(1, min(forecast_substeps, max(forecast_steps - 1, 1)))
+        self.generator_lag_s = generator_lag_s
+        self._lag_step = 1.0 - math.exp(-dt / generator_lag_s) if generator_lag_s > 0 else 0.0
+        self._lag_horizon = (1.0 - math.exp(-forecast_steps * dt / generator_lag_s)
+                             if generator_lag_s > 0 else 0.0)
 
     def without_forecast(self) -> VehicleSite:
         """This site sending the value now as its forecast: for a zero-delay run, whose
@@ -140,9 +149,17 @@ class VehicleSite:
         f_prop = vehicle.wheel_force(veh, t_act)
         veh_state = vehicle.step(veh, s.vehicle, f_prop, f_brake, dt)
         heat = em.heat_step(motor, alpha, w, t_act, dt, t_cont)
-        forecast = (self.forecast(k, veh_state.speed_m_s, drv_state, alpha, p_gen)
-                    if self.forecast_steps else p_batt_des)
-        return VehicleSiteState(veh_state, drv_state, pms_state, heat), (
+        gen_model = s.gen_model
+        if self.forecast_steps:
+            # Where the generator's power is heading: the demand's change not yet followed,
+            # by the model's lag; its gap to what the generator really delivers in steady
+            # state (efficiency, the operating line) stays out of the forecast.
+            gen_model += self._lag_step * (p_eng_dmd - gen_model)
+            p_gen_ahead = p_gen + self._lag_horizon * (p_eng_dmd - gen_model)
+            forecast = self.forecast(k, veh_state.speed_m_s, drv_state, alpha, p_gen_ahead)
+        else:
+            forecast = p_batt_des
+        return VehicleSiteState(veh_state, drv_state, pms_state, heat, gen_model), (
             p_eng_dmd, p_batt_des, v, u, t_act, p_bus, p_dmd0, float(mode), f_brake,
             s.heat_index, s.vehicle.distance_m, forecast,
         )  # fmt: skip
@@ -152,7 +169,8 @@ class VehicleSite:
         delivered what it asks at once (the zero-delay coupling the delay keeps from it): from
         the state after step k, the driver and the vehicle are stepped ahead in
         `forecast_substeps` model steps with the bus meeting the motor's demand, the generator
-        holding its power, the PMS and the heat index as they are. Sent along P_batt_des, it
+        delivering p_gen (what it is expected to deliver at k + H), the PMS and the heat index
+        as they are. Sent along P_batt_des, it
         lets the battery's receiver predict what is sent now from a sample that left H steps
         ago (links.predictor, "forecast"): the sender knows its own dynamics, and its cycle
         ahead, far better than any extrapolation of its past."""

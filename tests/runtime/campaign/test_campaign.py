@@ -57,7 +57,10 @@ def test_on_rigs_as_they_are_learning_lowers_the_internet_signals_error_to_its_f
     camp.run(3)
     ratios = [s["E_ratio"] for s in camp.summaries]
     assert ratios[0] == pytest.approx(1.0)
-    assert max(ratios[1:]) < 0.6
+    # Run 0 has the forecast predictor already (0.2x the uncompensated battery-power
+    # deviation), so what is left to learn is a smaller share of its E than without one.
+    assert max(ratios[1:]) < 0.85
+    assert ratios[-1] < 1.5 * camp.floor_ratio()
     assert camp.floor_ratio() > 0.1  # the non-repeatable part is there
     for s in camp.summaries[1:]:
         assert s["E_ratio"] > 0.7 * s["floor_ratio"]  # and learning does not hide it
