@@ -59,9 +59,12 @@ def local_campaign(tmp_path_factory):
     # E over the Internet link's signal (the paper's metric): on the wall clock the LAN
     # signals' errors in a 12-s window are dominated by the instant the PMS switches the
     # engine on (a 17 kW step in its demand), which real-time jitter shifts by a step from run
-    # to run; lockstep campaigns (deterministic) show the full metric converging.
+    # to run; lockstep campaigns (deterministic) show the full metric converging. No
+    # predictor: with the vehicle's forecast, run 0 of these 12 s is already within 10-20 % of
+    # what learning reaches (lockstep: E/E0 0.83, 0.97), so the learning loop is shown on the
+    # delay's own error; the forecast's real-time path is run by the UDP test and the faults.
     cfg = out / "rt.toml"
-    cfg.write_text('[ilc]\nsignals = ["P_batt_des"]\n')
+    cfg.write_text('[ilc]\nsignals = ["P_batt_des"]\npredictor = "none"\n')
     proc = subprocess.run(
         [*IDHIL, "campaign", str(cfg), "--realtime", "--window", "0:12", "--iterations", "2",
          "--auto", "--out", str(out), "--json"],
