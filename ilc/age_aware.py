@@ -23,6 +23,11 @@ delayed by the network, so a strongly resonant loop needs a smaller gamma (measu
 case study: gamma = 0.8 converges up to ~100 ms mean delay, 120 ms needs 0.6). The residual
 learner (kr) is off by default: in the case study it only chases the non-repeatable part.
 
+The first learning takes `first_gain` of the gain: before two runs nothing shows how the
+delayed loop answers a learned change, and where it is sensitive (a ringing loop, delays of
+several hundred ms) the full step made run 1 worse than run 0 (measured: E 1.08, 1.12 and
+1.22 x run 0's for the ringing loop, 280 ms and 500 ms; with half of it 0.88, 0.87, 0.90).
+
 On a rig that never repeats a run exactly, `noise_aware` learns per frequency only the share
 of the innovation that repeats (ilc.noise_gain): the loop's gain where the innovation is what
 repeats, a falling, averaging gain where it is noise and run-to-run variation.
@@ -47,6 +52,7 @@ class AgeAwareLaw:
     dt: float = 0.01
     adaptive: bool = False  # learn gamma per frequency from the runs (ilc.gain_profile)
     noise_aware: bool = False  # learn only what repeats (ilc.noise_gain)
+    first_gain: float = 1.0  # share of the gain of the first learning (module docstring)
     name: str = "age"
 
     def initial(self, n: int, rest: float) -> LawState:
@@ -54,6 +60,8 @@ class AgeAwareLaw:
 
     def learn(self, state: LawState, run: RunData) -> LawState:
         g = state.gain
+        if "innovation" not in state.arrays:
+            g *= self.first_gain  # nothing shows yet how the loop answers a learned change
         n = run.sender.size
         c_hat = state.arrays["c_hat"][:n]
         innovation = run.sender - c_hat
@@ -71,7 +79,10 @@ class AgeAwareLaw:
                 profile = gain_profile.estimate(prev, innovation, applied, self.dt, keep=loop)
             arrays["gain_profile"] = profile
         if self.noise_aware:
-            profile = self._noise_aware(state, run, innovation, profile, arrays)
+            profile = self._noise_aware(state, run, innovation, profile, arrays, g)
+        if self.adaptive and g != state.gain and state.gain:
+            # The next gain estimate needs the share of the gain this learning applied.
+            arrays["learning_gain"] = arrays.get("learning_gain", profile) * (g / state.gain)
         if self.adaptive or self.noise_aware:
             new_c_hat = c_hat + g * gain_profile.apply(innovation, profile, self.dt)
         else:
@@ -90,7 +101,7 @@ class AgeAwareLaw:
         return replace(state, arrays=arrays)
 
     def _noise_aware(self, state: LawState, run: RunData, innovation: np.ndarray,
-                     loop: np.ndarray, arrays: dict[str, np.ndarray]) -> np.ndarray:
+                     loop: np.ndarray, arrays: dict[str, np.ndarray], g: float) -> np.ndarray:
         """The gain per frequency that learns what repeats (ilc.noise_gain); keeps what the
         next run's estimate needs in `arrays`."""
         prev = state.arrays.get("prev_sender")
@@ -104,7 +115,7 @@ class AgeAwareLaw:
             noise = noise_gain.white_prior(run.sender, self.dt)  # this learning's alone
         k = noise_gain.gain(loop, noise_gain.psd(innovation, self.dt), noise, carried,
                             noise_gain.margin(innovation.size))
-        arrays["carried"] = noise_gain.carried_after(carried, state.gain * k)
+        arrays["carried"] = noise_gain.carried_after(carried, g * k)
         arrays["prev_sender"] = run.sender.copy()
         arrays["learning_gain"] = k
         return k

@@ -32,7 +32,7 @@ def law_for(ilc: IlcConfig, signal: str, dt: float) -> Law:
     name = merged.law
     if name == "age":
         return AgeAwareLaw(merged.residual_kp, merged.sender_gain, merged.q_cutoff_hz, dt,
-                           merged.adaptive_gain, merged.noise_aware)
+                           merged.adaptive_gain, merged.noise_aware, merged.first_gain)
     if name == "p":
         return QLLaw(merged.kp, dt=dt, name="p")
     if name == "pd":
@@ -64,6 +64,6 @@ def riders(ilc: IlcConfig, dt: float, links: tuple[LinkSpec, ...],
             if value in inputs.get(ln.receiver, ()) or value == forecast:
                 key = corrections.key(ln, i)
                 rider = AgeAwareLaw(0.0, law.sender_gain, 0.0, dt, law.adaptive,
-                                    law.noise_aware)
+                                    law.noise_aware, law.first_gain)
                 out[key] = Learner(key, rider, guard)
     return out

@@ -225,6 +225,10 @@ class IlcConfig:
             "Benchmarks").
         adaptive_gain: age law: learn gamma per frequency from the runs (for long delays,
             where a fixed gamma overshoots). Default: off.
+        first_gain: [-] age law: the share of its gain the first learning takes, before two
+            runs have shown how the loop answers a learned change. Default: 0.5, measured
+            on bench/fidelity.py's scenarios: the first learning of the ringing loop, 4x
+            and 500 ms delays no longer makes E worse than run 0's (README "Benchmarks").
         noise_aware: age law: per frequency, learn the share of the innovation that repeats
             from run to run, and average what does not (noise, run-to-run variation) over the
             runs (ilc.noise_gain). Default: on, measured best on rigs as they are
@@ -266,6 +270,7 @@ class IlcConfig:
     residual_kp: float = 0.0
     sender_gain: float = 0.8
     adaptive_gain: bool = False
+    first_gain: float = 0.5
     noise_aware: bool = True
     guard_margin: float = 0.02
     guard_gain_factor: float = 0.5

@@ -116,6 +116,7 @@ def _learning(cfg: Config) -> None:
              ("ilc.residual_kp", ilc.residual_kp), ("ilc.q_cutoff_hz", ilc.q_cutoff_hz)])
     _need(0 < ilc.guard_gain_factor <= 1, "ilc.guard_gain_factor", "must be in (0, 1]")
     _need(0 < ilc.sender_gain <= 1, "ilc.sender_gain", "must be in (0, 1]")
+    _need(0 < ilc.first_gain <= 1, "ilc.first_gain", "must be in (0, 1]")
     _need(ilc.predictor in ("forecast", "extrapolate", "none"), "ilc.predictor",
           f"'{ilc.predictor}' is not forecast, extrapolate or none")
     for s in ilc.predict_links:

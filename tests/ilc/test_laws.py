@@ -139,6 +139,23 @@ def test_age_aware_correction_is_exact_for_a_fixed_sender():
     assert np.allclose(held + corr, d)
 
 
+@pytest.mark.parametrize("noise_aware", [False, True])
+def test_the_first_learning_takes_its_share_of_the_gain_and_the_next_the_whole(noise_aware):
+    """Before two runs show how the loop answers a learned change, the first step is
+    first_gain of the loop's; from the second on the whole gain applies again."""
+    d = disturbance()
+    run = RunData(d, np.zeros(N), np.full(N, 3), np.zeros(N))
+    steps = {}
+    for first in (1.0, 0.5):
+        law = AgeAwareLaw(sender_gain=0.8, noise_aware=noise_aware, first_gain=first)
+        one = law.learn(law.initial(N, 0.0), run)
+        two = law.learn(one, run)
+        steps[first] = (one.arrays["c_hat"], two.arrays["c_hat"] - one.arrays["c_hat"])
+    assert np.allclose(steps[0.5][0], 0.5 * steps[1.0][0])
+    if not noise_aware:  # a fixed gain: the second step is 0.8 of what is left
+        assert np.allclose(steps[0.5][1], 0.8 * (d - steps[0.5][0]))
+
+
 @pytest.mark.parametrize("h", [np.array([1.0, -0.4, 0.2]), np.array([0.8, 0.5])])
 def test_plant_estimated_from_two_runs_matches_the_model(h):
     p = convergence.toeplitz_plant(h, 4096)

@@ -59,6 +59,10 @@ BAD = [
     ({"sites": {"engine": {"dyno_ak": "tcp://h:1", "dyno_can": "can://nope/x"}}},
      "sites.engine.dyno_can"),
     ({"network": {"internet": {"delay": "const:1e12"}}}, "network.internet"),
+    ({"ilc": {"first_gain": 0.0}}, "ilc.first_gain: must be in (0, 1]"),
+    ({"ilc": {"first_gain": 1.5}}, "ilc.first_gain: must be in (0, 1]"),
+    ({"vehicle_site": {"forecast_generator_lag_s": -0.1}},
+     "vehicle_site.forecast_generator_lag_s: must be >= 0"),
 ]
 
 

@@ -72,9 +72,3 @@ def test_the_generators_steady_gap_to_its_demand_stays_out_of_the_forecast():
     settled = slice(n - 500, None)
     assert np.allclose(forecasts[0.25][settled], forecasts[0.0][settled], rtol=0, atol=50.0)
 
-
-def test_a_negative_generator_lag_is_refused():
-    cfg = config.default()
-    bad = replace(cfg, vehicle_site=replace(cfg.vehicle_site, forecast_generator_lag_s=-0.1))
-    with pytest.raises(config.ConfigError, match="forecast_generator_lag_s"):
-        config.validate(bad)
