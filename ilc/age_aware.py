@@ -106,15 +106,23 @@ class AgeAwareLaw:
         next run's estimate needs in `arrays`."""
         prev = state.arrays.get("prev_sender")
         noise = state.arrays.get("noise_density")
+        scatter = noise_gain.margin(innovation.size)
+        used = None
         if prev is not None and prev.size == run.sender.size:
-            noise = noise_gain.noise_density(run.sender, prev, noise, self.dt)
+            pair = noise_gain.pair_density(run.sender, prev, self.dt)
+            noise = noise_gain.noise_density(pair, noise)
+            used = noise
+            last_pair = state.arrays.get("pair_density")
+            if last_pair is not None:
+                used = np.minimum(noise, pair * noise_gain.falling(pair, last_pair, scatter))
+            arrays["pair_density"] = pair
         carried = state.arrays.get("carried", np.zeros(loop.size))
         if noise is not None:
             arrays["noise_density"] = noise
-        else:
-            noise = noise_gain.white_prior(run.sender, self.dt)  # this learning's alone
-        k = noise_gain.gain(loop, noise_gain.psd(innovation, self.dt), noise, carried,
-                            noise_gain.margin(innovation.size))
+        if used is None:
+            used = (noise if noise is not None
+                    else noise_gain.white_prior(run.sender, self.dt))  # this learning's alone
+        k = noise_gain.gain(loop, noise_gain.psd(innovation, self.dt), used, carried, scatter)
         arrays["carried"] = noise_gain.carried_after(carried, g * k)
         arrays["prev_sender"] = run.sender.copy()
         arrays["learning_gain"] = k

@@ -27,7 +27,14 @@ instead of settling at what a fixed gain leaves.
 R is estimated from the runs themselves (on a rig there is nothing else): the difference of
 two successive senders d = c^m - c^{m-1} has spectral density 2R plus what changed between
 the runs repeatably, so half of it is an upper bound of R, and the smallest seen so far is
-kept. A spectrum estimated from a run scatters (about 1 / sqrt(segments x 5 bins) of it):
+kept. Half that density is R only once the runs no longer change repeatably: while they
+do, the bound falls from pair to pair as the learning progresses (on ideal rigs, whose R is
+zero, by the loop's contraction, some 25 x a run), and where a pair's bound falls far below
+the last pair's (more than its scatter can explain) the learning takes R as that much below
+the newest bound again: the fall is progress, noise does not shrink. Without it a noise-free
+loop is learned at a gain held down by its own progress (measured: E/E0 0.0018 after 10
+on the case study's ideal rigs, against 0.00016 learning without the noise-aware gain). A
+spectrum estimated from a run scatters (about 1 / sqrt(segments x 5 bins) of it):
 where the innovation is noise, 1 - R / S_nu would then be positive in half the bins and let
 noise in by chance, so the Wiener term takes R larger by three times that scatter
 (`margin`). Before two runs are known, the first learning takes R as white at the level the
@@ -54,12 +61,24 @@ def psd(x: np.ndarray, dt: float) -> np.ndarray:
     return np.convolve(np.pad(s, 2, mode="edge"), _SMOOTH, mode="valid")
 
 
-def noise_density(sender: np.ndarray, previous: np.ndarray, known: np.ndarray | None,
-                  dt: float) -> np.ndarray:
-    """R from two successive senders: half the density of their difference, or `known`
-    where that is smaller (module docstring)."""
-    r = 0.5 * psd(sender - previous, dt)
-    return r if known is None else np.minimum(known, r)
+def pair_density(sender: np.ndarray, previous: np.ndarray, dt: float) -> np.ndarray:
+    """Half the density of two successive senders' difference: an upper bound of R."""
+    return 0.5 * psd(sender - previous, dt)
+
+
+def noise_density(pair: np.ndarray, known: np.ndarray | None) -> np.ndarray:
+    """R: the newest pair's bound, or `known` (the smallest so far) where that is smaller."""
+    return pair if known is None else np.minimum(known, pair)
+
+
+def falling(pair: np.ndarray, last_pair: np.ndarray, scatter: float) -> np.ndarray:
+    """Per frequency, the factor by which the newest pair's bound fell below the last pair's
+    where it fell by more than twice `scatter` (margin()), else 1: such a fall is progress of
+    the learning, not noise (noise does not shrink from run to run), and the next pair will
+    show less again (module docstring)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        q = np.where(last_pair > 0, pair / last_pair, 1.0)
+    return np.where(q < 1.0 - 2.0 * scatter, q, 1.0)
 
 
 def white_prior(sender: np.ndarray, dt: float) -> np.ndarray:

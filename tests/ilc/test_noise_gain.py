@@ -68,8 +68,26 @@ def test_the_gain_is_the_loops_on_what_repeats_and_kalmans_on_noise():
 def test_the_noise_density_is_half_that_of_two_runs_difference_and_never_grows():
     rng = np.random.default_rng(3)
     a, b = rng.normal(0, SIGMA, N), rng.normal(0, SIGMA, N)
-    r = noise_gain.noise_density(a, b, None, DT)
+    r = noise_gain.noise_density(noise_gain.pair_density(a, b, DT), None)
     white = SIGMA**2 * 2 * DT  # one-sided density of white noise of variance sigma^2
     assert np.median(r) == pytest.approx(white, rel=0.1)
     lower = np.full(r.size, white / 10)
-    assert np.all(noise_gain.noise_density(a, b, lower, DT) <= lower)
+    assert np.all(noise_gain.noise_density(noise_gain.pair_density(a, b, DT), lower) <= lower)
+
+
+def test_a_bound_that_falls_from_pair_to_pair_is_progress_and_noise_is_not():
+    """Two pairs of runs of the same noise: their bounds scatter but do not fall, so R stays
+    as bounded; a repeatable change that shrinks five times from pair to pair (a learning
+    loop's progress) falls 25 x in density, and that fall is taken."""
+    rng = np.random.default_rng(5)
+    runs = [rng.normal(0, SIGMA, N) for _ in range(3)]
+    scatter = noise_gain.margin(N)
+    first = noise_gain.pair_density(runs[1], runs[0], DT)
+    second = noise_gain.pair_density(runs[2], runs[1], DT)
+    assert np.all(noise_gain.falling(second, first, scatter) == 1.0)
+    t = np.arange(N) * DT
+    change = np.sin(2 * np.pi * 0.3 * t) * 100 * SIGMA
+    shrinking = noise_gain.falling(noise_gain.psd(change / 5, DT), noise_gain.psd(change, DT),
+                                   scatter)
+    band = noise_gain.psd(change, DT) > 1e-3 * noise_gain.psd(change, DT).max()
+    assert np.allclose(shrinking[band], 1 / 25, rtol=0.01)

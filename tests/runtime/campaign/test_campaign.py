@@ -32,20 +32,20 @@ def test_a_short_campaign_lowers_e(tmp_path):
     # a few hundred W each step) is most of their error and no law can learn it away.
     cfg = ideal(config.with_overrides(config.default(), window=(0.0, 40.0)))
     camp = Campaign.create(cfg, tmp_path / "c")
-    camp.run(4)
+    camp.run(5)  # the first learning takes half the gain (ilc.first_gain)
     ratios = [s["E_ratio"] for s in camp.summaries]
     assert ratios[0] == pytest.approx(1.0)
     assert ratios[-1] < 0.2
     assert all(b < a for a, b in pairwise(ratios))
-    for m in range(5):
+    for m in range(6):
         folder = tmp_path / "c" / f"iter-{m:03d}"
         assert {p.name for p in folder.iterdir()} >= {
             "coupling.npz", "feedforward.npz", "summary.json"
         }
-    assert (tmp_path / "c" / "iter-004" / "learner.npz").is_file()
+    assert (tmp_path / "c" / "iter-005" / "learner.npz").is_file()
     assert (tmp_path / "c" / "campaign.toml").is_file()
     state = json.loads((tmp_path / "c" / "state.json").read_text())
-    assert state["next_iteration"] == 5 and len(state["E"]) == 5
+    assert state["next_iteration"] == 6 and len(state["E"]) == 6
 
 
 def test_on_rigs_as_they_are_learning_lowers_the_internet_signals_error_to_its_floor():
