@@ -5,7 +5,8 @@ on the sites, each a process (or machine) of its own stepping on the wall clock:
 
 1. wait until every site's retained status says it is there (a last will says "gone");
 2. for each iteration: wait for the operator (a prompt on the terminal) unless --auto;
-   estimate each site's clock offset (NTP-style pings over the control topic); publish each
+   estimate each site's clock offset (NTP-style pings over the control topic; a site that
+   answers none is not armed: the campaign ends, naming it); publish each
    site's run package (its feedforward and emulated-network draws) and the arm command with
    the agreed start instant; sites whose config differs refuse and name the keys; during
    the run, re-estimate the offsets every RESYNC_S and send them (`offsets`), so the sites'
@@ -267,6 +268,14 @@ class Coordinator:
         await self._wait_all(lambda s: s in IDLE, cfg.realtime.ready_timeout_s,
                              f"the sites to be ready for run {m}")
         offsets = await self.offsets()
+        silent = [s for s in SITES if s not in offsets]
+        if silent:
+            # A site would take the start instant in its own clock as if it were ours: off
+            # by its offset (on the multi-host bed, by up to 250 ms).
+            raise CampaignError(
+                f"run {m} not armed: {', '.join(silent)} answered none of the clock pings "
+                "(its clock offset is unknown); is its process running and its link to the "
+                "broker up?")
         schedules = await self._arm(m, offsets)
         armed_at = time.monotonic()
         t0 = time.perf_counter()

@@ -465,3 +465,52 @@ def test_a_second_client_asking_the_cycler_for_control_mid_run_is_refused(tmp_pa
     theirs = [r for r in rows if r["name"] == "current_a" and r["value"] == 3.21]
     assert theirs and not any(r["accepted"] for r in theirs)
     check_limits(rig)
+
+
+def test_a_site_that_answers_no_clock_ping_is_not_armed(tmp_path):
+    """A site frozen between runs (SIGSTOP: its retained status still says idle) answers
+    none of the coordinator's clock pings: the next run is not armed (the site would take the
+    start instant in its own clock, off by its unknown offset); the campaign ends in one line
+    naming it, exit 2, with run 0 recorded and the devices at rest."""
+    with StandinProcess("dyno", ("tcp://127.0.0.1:0", "can+socketcand://127.0.0.1:0")) as dyno, \
+            StandinProcess("cycler", ("serial+pty://",),
+                           log=str(tmp_path / "cycler.jsonl")) as cyc, Broker() as broker:
+        cfg = tmp_path / "faulty.toml"
+        cfg.write_text(
+            f'[run]\nwindow_s = [0.0, 4.0]\n[campaign]\nname = "faulty"\n'
+            f'[ilc]\nsignals = ["P_batt_des"]\n'
+            f'[sites.engine]\ndyno_ak = "{dyno.address("tcp")}"\n'
+            f'dyno_can = "{dyno.address("can")}"\n'
+            f'[sites.battery]\ncycler = "serial://{cyc.address("serial")}"\n')
+        with SiteLauncher(cfg, broker.url, tmp_path) as sites:
+            coord = subprocess.Popen(
+                [*IDHIL, "campaign", str(cfg), "--realtime", "--broker", broker.url,
+                 "--iterations", "1", "--out", str(tmp_path), "--json"],
+                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            battery = sites.procs["battery"]
+            try:
+                assert coord.stdin is not None
+                coord.stdin.write("\n")  # run 0
+                coord.stdin.flush()
+                done = tmp_path / "faulty" / "iter-000" / "summary.json"
+                end = time.time() + 120
+                while not done.exists() and time.time() < end:
+                    time.sleep(0.05)
+                assert done.exists(), "run 0 never ended"
+                time.sleep(1.0)  # the coordinator waits at the prompt for run 1
+                battery.send_signal(signal.SIGSTOP)
+                coord.stdin.write("\n")  # run 1: the battery site cannot answer
+                coord.stdin.flush()
+                _, err = coord.communicate(timeout=120)
+            finally:
+                battery.send_signal(signal.SIGCONT)
+                if coord.poll() is None:
+                    coord.kill()
+                    coord.communicate()
+    assert coord.returncode == 2, err[-2000:]
+    last = err.strip().splitlines()[-1]
+    assert "run 1 not armed" in last and "battery answered none of the clock pings" in last
+    assert "Traceback" not in err
+    assert not (tmp_path / "faulty" / "iter-001" / "battery.mcap").exists()
+    _, current = setpoints(tmp_path / "cycler.jsonl", "current_a")
+    assert current.size > 100 and current[-1] == 0.0  # run 0's end left the cell at rest

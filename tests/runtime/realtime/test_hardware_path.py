@@ -50,7 +50,9 @@ def rig_campaign(tmp_path_factory):
             f'[sites.engine]\ndyno_ak = "{dyno.address("tcp")}"\n'
             f'dyno_can = "{dyno.address("can")}"\n'
             f'[sites.battery]\ncycler = "serial://{cyc.address("serial")}"\n'
-            '[ilc]\nsignals = ["P_batt_des"]\n'
+            # No predictor: with the vehicle's forecast run 0 of a 10-s window leaves little
+            # to learn (test_realtime.py says why); the learning loop is shown on the delay.
+            '[ilc]\nsignals = ["P_batt_des"]\npredictor = "none"\n'
         )
         proc = subprocess.run(
             [*IDHIL, "campaign", str(cfg), "--realtime", "--window", "0:10", "--iterations",
