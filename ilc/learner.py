@@ -6,6 +6,11 @@ the campaign hands to every learner): a run whose E rises above the best so far 
 `margin` makes the learner fall back to the trajectory it applied in the best run and
 multiply its gain by `gain_factor`; the reason is kept in `events`. A per-signal guard would
 fight the coupling: one signal's error may rise for a run while the others (and E) fall.
+The second public figure, E over the signals that cross an Internet link (the paper's Fig.
+11 metric), is watched the same way with its own best and a wider `internet_margin`: where
+the delayed loop rings, a learning step amplifies the ringing on the Internet signal first,
+while the LAN signals' noise keeps E over all of them almost where it was (measured: E +0.7 %,
+E over P_batt_des +27 %, and a run later +33 % and +100 %).
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ from idhil.ilc.law import Law, LawState, RunData
 class Guard:
     margin: float = 0.02
     gain_factor: float = 0.5
+    internet_margin: float = 0.0  # 0: E over the Internet signals not watched
 
 
 @dataclass(frozen=True)
@@ -32,6 +38,7 @@ class LearnerState:
     best: LawState | None = None  # the trajectory applied in that run
     learned: int = 0  # runs learned from
     events: tuple[str, ...] = ()
+    best_internet_e: float = math.inf  # the lowest E over the Internet signals seen
 
 
 @dataclass(frozen=True)
@@ -47,28 +54,39 @@ class Learner:
         return self.law.feedforward(state.law)
 
     def learn(
-        self, state: LearnerState, run: RunData, system_e: float, label: str = ""
+        self, state: LearnerState, run: RunData, system_e: float, label: str = "",
+        internet_e: float | None = None,
     ) -> LearnerState:
-        """Learn from a run made with feedforward(state), whose system error was system_e;
-        returns the next state."""
-        limit = state.best_e * (1.0 + self.guard.margin)
-        if state.best is not None and system_e > limit:
+        """Learn from a run made with feedforward(state), whose system error was system_e
+        (and E over the Internet signals internet_e, if any); returns the next state."""
+        watched = internet_e is not None and self.guard.internet_margin > 0.0
+        best_int = state.best_internet_e
+        if internet_e is not None:
+            best_int = min(best_int, internet_e)
+        why = ""
+        if state.best is not None and system_e > state.best_e * (1.0 + self.guard.margin):
+            why = (f"E {system_e:.4g} exceeds best {state.best_e:.4g} by more than "
+                   f"{self.guard.margin:.0%}")
+        elif (state.best is not None and watched
+              and internet_e > state.best_internet_e * (1.0 + self.guard.internet_margin)):
+            why = (f"E over the Internet signals {internet_e:.4g} exceeds its best "
+                   f"{state.best_internet_e:.4g} by more than {self.guard.internet_margin:.0%}")
+        if why:
             gain = state.law.gain * self.guard.gain_factor
-            event = (
-                f"{self.signal} {label}: E {system_e:.4g} exceeds best {state.best_e:.4g} by "
-                f"more than {self.guard.margin:.0%}; back to the best trajectory, gain x{gain:.3g}"
-            )
+            event = f"{self.signal} {label}: {why}; back to the best trajectory, gain x{gain:.3g}"
             return replace(
                 state,
                 law=replace(state.best, gain=gain),
                 learned=state.learned + 1,
                 events=(*state.events, event),
+                best_internet_e=best_int,
             )
         best, best_e = state.best, state.best_e
         if system_e < best_e:
             best, best_e = state.law, system_e
         return LearnerState(
-            self.law.learn(state.law, run), best_e, best, state.learned + 1, state.events
+            self.law.learn(state.law, run), best_e, best, state.learned + 1, state.events,
+            best_int,
         )
 
 
@@ -78,6 +96,7 @@ def state_arrays(state: LearnerState) -> dict[str, np.ndarray]:
     out["law_gain"] = np.array(state.law.gain)
     out["rest"] = np.array(state.law.rest)
     out["best_e"] = np.array(state.best_e)
+    out["best_internet_e"] = np.array(state.best_internet_e)
     out["learned"] = np.array(state.learned)
     out["events"] = np.array(state.events, dtype=str)
     if state.best is not None:
@@ -97,5 +116,6 @@ def state_from_arrays(a: dict[str, np.ndarray]) -> LearnerState:
             {k[5:]: v for k, v in a.items() if k.startswith("best/")}, float(a["best_gain"]), rest
         )
     return LearnerState(
-        law, float(a["best_e"]), best, int(a["learned"]), tuple(str(x) for x in a["events"])
+        law, float(a["best_e"]), best, int(a["learned"]), tuple(str(x) for x in a["events"]),
+        float(a["best_internet_e"]) if "best_internet_e" in a else math.inf,
     )

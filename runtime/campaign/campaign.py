@@ -302,7 +302,8 @@ class Campaign:
         summary.update(record.meta.get("summary", {}))
         summary["rig"] = record.meta["rig"]
         before = {s: len(st.events) for s, st in self.states.items()}
-        summary["convergence"] = {} if record.aborted else self._learn(m, record, summary["E"])
+        summary["convergence"] = {} if record.aborted else self._learn(
+            m, record, summary["E"], summary["E_ratio_internet"])
         summary["guard_events"] = [  # a rider is rolled back with its link: said once
             e for s, st in self.states.items() if s in self.learners
             for e in st.events[before[s] :]
@@ -400,7 +401,8 @@ class Campaign:
         found = [s["floor_ratio"] for s in self.summaries if s.get("floor_ratio") is not None]
         return min(found) if found else None
 
-    def _learn(self, m: int, rec: RunRecord, system_e: float) -> dict[str, Any]:
+    def _learn(self, m: int, rec: RunRecord, system_e: float, internet_e: float | None
+               ) -> dict[str, Any]:
         checks = {}
         prev = self._previous_complete(m)
         for s, lr in self.learners.items():
@@ -413,14 +415,14 @@ class Campaign:
                 before = RunData(p["sender"], p["receiver"], np.zeros(0), p["correction"])
             chk = lr.law.check(st.law, run, before, rec.dt)
             checks[s] = {"monotonic": chk.monotonic, "worst": chk.worst, "message": chk.message(s)}
-            self.states[s] = lr.learn(st, run, system_e, label=f"iteration {m}")
+            self.states[s] = lr.learn(st, run, system_e, f"iteration {m}", internet_e)
         for key, lr in self.riders.items():
             ln, value = self.learned_value(key)
             sent = rec.sites[ln.sender].signal(value)
             c = rec.coupling[ln.name]
             run = RunData(sent, sent, c.age, np.zeros(sent.size))  # the trajectory alone
-            self.states[key] = lr.learn(self.states[key], run, system_e,
-                                        label=f"iteration {m}")
+            self.states[key] = lr.learn(self.states[key], run, system_e, f"iteration {m}",
+                                        internet_e)
         return checks
 
     def _previous_complete(self, m: int) -> dict[str, dict[str, np.ndarray]] | None:

@@ -41,7 +41,7 @@ def law_for(ilc: IlcConfig, signal: str, dt: float) -> Law:
 
 
 def learners(ilc: IlcConfig, dt: float) -> dict[str, Learner]:
-    guard = Guard(ilc.guard_margin, ilc.guard_gain_factor)
+    guard = Guard(ilc.guard_margin, ilc.guard_gain_factor, ilc.guard_internet_margin)
     return {s: Learner(s, law_for(ilc, s, dt), guard) for s in ilc.signals}
 
 
@@ -50,7 +50,7 @@ def riders(ilc: IlcConfig, dt: float, links: tuple[LinkSpec, ...],
            inputs: Mapping[str, tuple[str, ...]]) -> dict[str, Learner]:
     """A trajectory learner ("link:value") per riding value of a learned link that its
     receiver takes as an input (`inputs`: each site's input names) or its predictor uses."""
-    guard = Guard(ilc.guard_margin, ilc.guard_gain_factor)
+    guard = Guard(ilc.guard_margin, ilc.guard_gain_factor, ilc.guard_internet_margin)
     out: dict[str, Learner] = {}
     for ln in links:
         if ln.name not in ilc.signals:

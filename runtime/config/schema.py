@@ -236,6 +236,12 @@ class IlcConfig:
         guard_margin: [-] E above best * (1 + margin) falls back to the best trajectory and
             cuts the gain. Default: our choice.
         guard_gain_factor: [-] what the guard multiplies the gain by. Default: halve it.
+        guard_internet_margin: [-] the guard also falls back when E over the signals that
+            cross an Internet link rises above its own best * (1 + margin); 0: off. Default:
+            0.2, above the run-to-run scatter of that E on the rigs as they are (up to +11 %
+            over its best in the default case study) and below its first rise where the
+            delayed loop rings (+27 % in the ringing loop, +30-48 % at 280-500 ms, while E
+            over all signals rose 0.7-7 %; bench/fidelity.py).
         learn_from_degraded: learn from degraded runs too (missed steps, a lossy link).
             Default: no.
         override: per coupling signal, the ilc keys that differ for it
@@ -274,6 +280,7 @@ class IlcConfig:
     noise_aware: bool = True
     guard_margin: float = 0.02
     guard_gain_factor: float = 0.5
+    guard_internet_margin: float = 0.2
     learn_from_degraded: bool = False
     override: dict[str, LawOverride] = field(default_factory=dict)
     predictor: str = "forecast"

@@ -49,10 +49,30 @@ def test_guard_falls_back_to_the_best_trajectory_and_cuts_the_gain():
     assert np.allclose(st3.law.arrays["u"], 0.5)  # learning again, at half the gain
 
 
+def test_the_guard_also_falls_back_when_e_over_the_internet_signals_rises_past_its_margin():
+    """E over all signals within its 2 % while E over the Internet signals rises 30 % above
+    its own best: back to the best run's trajectory, gain halved; a rise within the wider
+    margin (+15 %) is learned from as usual."""
+    lr = Learner("x", p_law(1.0), Guard(margin=0.02, gain_factor=0.5, internet_margin=0.2))
+    st1 = lr.learn(lr.start(3), run_with_error(np.ones(3)), 1.0, "iteration 0", 1.0)
+    st2 = lr.learn(st1, run_with_error(np.ones(3)), 0.9, "iteration 1", 0.7)
+    ok = lr.learn(st2, run_with_error(np.ones(3)), 0.91, "iteration 2", 0.8)
+    assert np.allclose(ok.law.arrays["u"], 3.0) and not ok.events
+    back = lr.learn(st2, run_with_error(np.ones(3)), 0.905, "iteration 2", 0.91)
+    assert np.allclose(back.law.arrays["u"], 1.0)  # the trajectory of the best run (run 1)
+    assert back.law.gain == pytest.approx(0.5)
+    assert "E over the Internet signals" in back.events[-1]
+    off = Learner("x", p_law(1.0), Guard(margin=0.02, gain_factor=0.5, internet_margin=0.0))
+    assert not off.learn(off.learn(off.learn(off.start(3), run_with_error(np.ones(3)), 1.0,
+                                             "", 1.0), run_with_error(np.ones(3)), 0.9, "",
+                                   0.7), run_with_error(np.ones(3)), 0.905, "", 0.91).events
+
+
 def test_learner_state_round_trips_through_arrays():
     lr = Learner("x", p_law(0.7))
-    st = lr.learn(lr.start(5, 1.5), run_with_error(np.arange(5.0)), 2.0)
+    st = lr.learn(lr.start(5, 1.5), run_with_error(np.arange(5.0)), 2.0, "", 0.5)
     back = state_from_arrays(state_arrays(st))
+    assert back.best_internet_e == 0.5
     assert np.array_equal(back.law.arrays["u"], st.law.arrays["u"])
     assert back.best_e == st.best_e and back.learned == 1 and back.law.rest == 1.5
     assert np.array_equal(back.best.arrays["u"], st.best.arrays["u"])
