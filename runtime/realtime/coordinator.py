@@ -249,17 +249,31 @@ class Coordinator:
                 t1 = time.time_ns()
                 await self.publish(topics.control(self.name), json.dumps(
                     {"cmd": "ping", "site": site, "id": i, "t1": t1}))
-                try:
-                    got, pong, t4 = await asyncio.wait_for(self.pongs.get(), 1.0)
-                except TimeoutError:
+                answer = await self._pong(site, i, 1.0)
+                if answer is None:
                     unanswered += 1
                     continue
                 unanswered = 0
-                if got == site and pong.id == i:
-                    samples.append(clock_sync.OffsetSample(pong.t1, pong.t2, pong.t3, t4))
+                pong, t4 = answer
+                samples.append(clock_sync.OffsetSample(pong.t1, pong.t2, pong.t3, t4))
             if samples:
                 out[site] = clock_sync.estimate(samples)
         return out
+
+    async def _pong(self, site: str, ping_id: int, timeout_s: float
+                    ) -> tuple[messages.Pong, int] | None:
+        """The answer to ping `ping_id` of `site` and when it came [ns], or None after
+        timeout_s. Answers to earlier pings that come late are dropped: taken for this one,
+        each ping of the series would read its predecessor's answer and none would count."""
+        deadline = time.monotonic() + timeout_s
+        while (left := deadline - time.monotonic()) > 0:
+            try:
+                got, pong, t4 = await asyncio.wait_for(self.pongs.get(), left)
+            except TimeoutError:
+                return None
+            if got == site and pong.id == ping_id:
+                return pong, t4
+        return None
 
     # -- one iteration ---------------------------------------------------------------------
 
