@@ -40,8 +40,13 @@ def law_for(ilc: IlcConfig, signal: str, dt: float) -> Law:
     return QLLaw(merged.kp, merged.kd, merged.lead_steps, merged.q_cutoff_hz, dt, name="ql")
 
 
+def guard_for(ilc: IlcConfig) -> Guard:
+    """The guard of every learner and rider, from [ilc]."""
+    return Guard(ilc.guard_margin, ilc.guard_gain_factor, ilc.guard_internet_margin)
+
+
 def learners(ilc: IlcConfig, dt: float) -> dict[str, Learner]:
-    guard = Guard(ilc.guard_margin, ilc.guard_gain_factor, ilc.guard_internet_margin)
+    guard = guard_for(ilc)
     return {s: Learner(s, law_for(ilc, s, dt), guard) for s in ilc.signals}
 
 
@@ -50,7 +55,7 @@ def riders(ilc: IlcConfig, dt: float, links: tuple[LinkSpec, ...],
            inputs: Mapping[str, tuple[str, ...]]) -> dict[str, Learner]:
     """A trajectory learner ("link:value") per riding value of a learned link that its
     receiver takes as an input (`inputs`: each site's input names) or its predictor uses."""
-    guard = Guard(ilc.guard_margin, ilc.guard_gain_factor, ilc.guard_internet_margin)
+    guard = guard_for(ilc)
     out: dict[str, Learner] = {}
     for ln in links:
         if ln.name not in ilc.signals:
