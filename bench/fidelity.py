@@ -17,7 +17,10 @@ row says 15. Columns:
   of run 0 (> 1: some run was worse there than the first), over the windows in which run 0
   deviates by at least JUDGED_W (where run 0 is all but exact, e.g. at standstill, a ratio
   says nothing: the JSON keeps that ratio over all windows as worst_2s_window_all); and the
-  largest excess of a window's deviation over run 0's in kW (2 s kW), over all windows.
+  largest excess of a window's deviation over run 0's in kW (2 s kW), over all windows;
+- in the JSON, mode_steps_off: the steps of the last run in which the PMS is in another mode
+  than in its reference (a switch a step early or late), and the share of P_eng_dmd's
+  deviation energy in them (a switch moves the engine's demand by kilowatts in one step).
 
 Also the wall time of a 15-iteration `idhil demo`.
 
@@ -101,6 +104,15 @@ def windows(rec: Any, ref: Any) -> np.ndarray:
     return np.sqrt(np.mean(d[: n * w].reshape(n, w) ** 2, axis=1))
 
 
+def mode_steps_off(rec: Any, ref: Any) -> tuple[int, float]:
+    """Steps in which the run's PMS mode differs from its reference's, and their share of
+    P_eng_dmd's squared deviation."""
+    off = rec.sites["vehicle"].signal("mode") != ref.sites["vehicle"].signal("mode")
+    d2 = (rec.coupling["P_eng_dmd"].sender - ref.coupling["P_eng_dmd"].sender) ** 2
+    total = float(np.sum(d2))
+    return int(np.sum(off)), (float(np.sum(d2[off])) / total if total > 0 else 0.0)
+
+
 def uncompensated(cfg: config.Config) -> dict[str, float]:
     """The deviations of run 0 with receivers that hold the newest sample."""
     camp = Campaign.in_memory(replace(cfg, ilc=replace(cfg.ilc, predictor="none")))
@@ -113,10 +125,12 @@ def run_row(sc: dict[str, Any]) -> dict[str, Any]:
     base = uncompensated(cfg)
     camp = Campaign.in_memory(cfg)
     per_run: list[np.ndarray] = []
+    modes: list[tuple[int, float]] = []
     finish = camp.finish
 
     def measured(m: int, rec: Any, wall: float) -> dict[str, Any]:
         per_run.append(windows(rec, camp.reference(m)))
+        modes.append(mode_steps_off(rec, camp.reference(m)))
         return finish(m, rec, wall)
 
     camp.finish = measured  # type: ignore[method-assign]
@@ -154,6 +168,8 @@ def run_row(sc: dict[str, Any]) -> dict[str, Any]:
         "worst_2s_window": worst_window,
         "worst_2s_window_all": worst_all,
         "worst_2s_excess_kw": worst_excess,
+        "mode_steps_off": modes[-1][0],
+        "P_eng_dmd_share_mode_off": modes[-1][1],
         "guard_events": sum(len(x["guard_events"]) for x in s),
         "wall_s": time.perf_counter() - t0,
     }

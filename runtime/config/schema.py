@@ -112,11 +112,18 @@ class VehicleSiteConfig:
             power to follow the demand it sent; 0: the generator holds its power over the
             horizon. Default: fitted to the engine rig's response (a 7-step forecast of
             P_gen errs least with 0.2-0.3 s: 0.51 kW RMS against 0.75 kW held).
+        forecast_generator_filter_s: [s] the time constant of the first-order low-pass
+            through which that forecast reads the generator's measured power where it
+            differs from the lag model (the sensor noise of a reading does not last the
+            horizon); 0: the reading as it is. Default: fitted on the rigs as they are (an
+            8-step forecast of the measured P_gen errs least with 0.05 s: 377 W RMS against
+            426 W unfiltered; bench/fidelity.py: battery power 89 -> 91 % down).
     """
 
     regen_fade_m_s: float = 1.5
     regen_max_w: float = 120e3
     forecast_generator_lag_s: float = 0.25
+    forecast_generator_filter_s: float = 0.05
     fmu: str = ""
     fmu_variables: dict[str, str] = field(default_factory=dict)
     fmu_direct_feedthrough: bool = True

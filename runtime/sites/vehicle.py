@@ -36,6 +36,7 @@ class VehicleSiteState:
     pms: FdpdState
     heat_index: float
     gen_model: float = 0.0  # [W] P_eng_dmd through the generator's expected lag (`forecast`)
+    gen_gap: float = 0.0  # [W] the generator's measured power less gen_model, low-passed
 
 
 OUTPUTS = (
@@ -63,11 +64,14 @@ class VehicleSite:
         forecast_steps: int = 0,
         forecast_substeps: int = 2,
         generator_lag_s: float = 0.0,
+        generator_filter_s: float = 0.0,
     ) -> None:
         """`forecast_steps` H > 0: each step also forecasts P_batt_des H steps ahead
         (`forecast`), in `forecast_substeps` model steps, expecting the generator's power to
-        follow its demand with a first-order lag of `generator_lag_s` (0: held as it is);
-        forecast_steps 0: the forecast is the value now."""
+        follow its demand with a first-order lag of `generator_lag_s` (0: held as it is),
+        from the generator's measured power low-passed with `generator_filter_s` where it
+        differs from that lag model (0: the reading as it is); forecast_steps 0: the
+        forecast is the value now."""
         self.v_ref = [float(x) for x in v_ref]
         self.steps = len(self.v_ref)
         self.dt = dt
@@ -81,6 +85,8 @@ class VehicleSite:
         self._lag_step = 1.0 - math.exp(-dt / generator_lag_s) if generator_lag_s > 0 else 0.0
         self._lag_horizon = (1.0 - math.exp(-forecast_steps * dt / generator_lag_s)
                              if generator_lag_s > 0 else 0.0)
+        self._gap_step = (1.0 - math.exp(-dt / generator_filter_s)
+                          if generator_filter_s > 0 else 1.0)
 
     def without_forecast(self) -> VehicleSite:
         """This site sending the value now as its forecast: for a zero-delay run, whose
@@ -149,17 +155,20 @@ class VehicleSite:
         f_prop = vehicle.wheel_force(veh, t_act)
         veh_state = vehicle.step(veh, s.vehicle, f_prop, f_brake, dt)
         heat = em.heat_step(motor, alpha, w, t_act, dt, t_cont)
-        gen_model = s.gen_model
+        gen_model, gen_gap = s.gen_model, s.gen_gap
         if self.forecast_steps:
             # Where the generator's power is heading: the demand's change not yet followed,
             # by the model's lag; its gap to what the generator really delivers in steady
-            # state (efficiency, the operating line) stays out of the forecast.
+            # state (efficiency, the operating line) stays out of the forecast. The gap is
+            # read through a low-pass: the reading's noise does not last the horizon, so
+            # carrying it along would apply it twice (once now, once a delay late).
             gen_model += self._lag_step * (p_eng_dmd - gen_model)
-            p_gen_ahead = p_gen + self._lag_horizon * (p_eng_dmd - gen_model)
+            gen_gap += self._gap_step * (p_gen - gen_model - gen_gap)
+            p_gen_ahead = gen_model + gen_gap + self._lag_horizon * (p_eng_dmd - gen_model)
             forecast = self.forecast(k, veh_state.speed_m_s, drv_state, alpha, p_gen_ahead)
         else:
             forecast = p_batt_des
-        return VehicleSiteState(veh_state, drv_state, pms_state, heat, gen_model), (
+        return VehicleSiteState(veh_state, drv_state, pms_state, heat, gen_model, gen_gap), (
             p_eng_dmd, p_batt_des, v, u, t_act, p_bus, p_dmd0, float(mode), f_brake,
             s.heat_index, s.vehicle.distance_m, forecast,
         )  # fmt: skip

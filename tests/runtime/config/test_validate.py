@@ -63,6 +63,8 @@ BAD = [
     ({"ilc": {"first_gain": 1.5}}, "ilc.first_gain: must be in (0, 1]"),
     ({"vehicle_site": {"forecast_generator_lag_s": -0.1}},
      "vehicle_site.forecast_generator_lag_s: must be >= 0"),
+    ({"vehicle_site": {"forecast_generator_filter_s": -0.01}},
+     "vehicle_site.forecast_generator_filter_s: must be >= 0"),
 ]
 
 

@@ -1,7 +1,8 @@
 """The vehicle's forecast of P_batt_des (sent along it for the battery's forecast predictor):
 it predicts what the vehicle sends a horizon later better than the value now, expects the
 generator to follow its demand (`vehicle_site.forecast_generator_lag_s`) without carrying
-the generator's steady gap to its demand into the forecast."""
+the generator's steady gap to its demand into the forecast, nor the noise of the generator's
+reading (`vehicle_site.forecast_generator_filter_s`)."""
 
 from dataclasses import replace
 
@@ -72,3 +73,34 @@ def test_the_generators_steady_gap_to_its_demand_stays_out_of_the_forecast():
     settled = slice(n - 500, None)
     assert np.allclose(forecasts[0.25][settled], forecasts[0.0][settled], rtol=0, atol=50.0)
 
+
+
+def _cruise(filter_s: float, noise_w: float, n: int = 3000) -> np.ndarray:
+    """Forecasts of a steady cruise at 54 kph whose generator reading (90 % of its demand,
+    one step late) carries white noise of noise_w RMS (seeded)."""
+    site = case_study.build(config.default()).site("vehicle")
+    s = type(site)([15.0] * n, site.dt, site.veh, site.drv, site.motor, site.pms,
+                   site.regen_fade, site.regen_max, 7, 2, 0.25, filter_s)
+    state = s.initial_state()
+    noise = np.random.default_rng(7).normal(0.0, noise_w, n)
+    p_eng = p_batt_des = 0.0
+    forecasts = []
+    for k in range(n - 10):
+        state, out = s.step(state, k, (0.9 * p_eng + noise[k], p_batt_des, 0.6))
+        p_eng, p_batt_des = out[0], out[1]
+        forecasts.append(out[-1])
+    return np.asarray(forecasts[-1000:])
+
+
+def test_the_noise_of_the_generators_reading_is_not_carried_into_the_forecast():
+    """A reading's noise does not last the horizon: from step to step, the filtered forecast
+    moves less than a third as much as the one that reads it as it is (whose moves are the
+    reading's noise), around the same mean."""
+    raw, filtered = _cruise(0.0, 300.0), _cruise(0.05, 300.0)
+    assert np.std(np.diff(raw)) > 300.0
+    assert np.std(np.diff(filtered)) < 0.33 * np.std(np.diff(raw))
+    assert abs(np.mean(filtered) - np.mean(raw)) < 50.0
+
+
+def test_without_noise_the_filter_leaves_a_settled_forecast_as_it_was():
+    assert np.allclose(_cruise(0.05, 0.0), _cruise(0.0, 0.0), rtol=0, atol=1.0)
