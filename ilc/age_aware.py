@@ -30,7 +30,9 @@ several hundred ms) the full step made run 1 worse than run 0 (measured: E 1.08,
 
 On a rig that never repeats a run exactly, `noise_aware` learns per frequency only the share
 of the innovation that repeats (ilc.noise_gain): the loop's gain where the innovation is what
-repeats, a falling, averaging gain where it is noise and run-to-run variation.
+repeats, a falling, averaging gain where it is noise and run-to-run variation. A run that
+brings its own gain profile (`RunData.gain_profile`: a value riding along a signal, learned
+with the signal's gain) is learned with that one.
 """
 
 from __future__ import annotations
@@ -78,7 +80,10 @@ class AgeAwareLaw:
             if prev is not None and prev.size == n and np.any(prev):
                 profile = gain_profile.estimate(prev, innovation, applied, self.dt, keep=loop)
             arrays["gain_profile"] = profile
-        if self.noise_aware:
+        if run.gain_profile is not None:
+            profile = run.gain_profile
+            arrays["learning_gain"] = profile
+        elif self.noise_aware:
             profile = self._noise_aware(state, run, innovation, profile, arrays, g)
         if self.adaptive and g != state.gain and state.gain:
             # The next gain estimate needs the share of the gain this learning applied.

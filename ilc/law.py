@@ -24,6 +24,9 @@ class RunData:
     receiver: np.ndarray  # c_receiver(k), as applied (held + correction)
     age: np.ndarray  # age in steps of the sample held at k
     correction: np.ndarray  # u(k) that was applied
+    # The per-frequency gain to learn with instead of the law's own estimate: a rider
+    # learns with its link's (runtime.campaign.learning).
+    gain_profile: np.ndarray | None = None
 
     @property
     def error(self) -> np.ndarray:

@@ -420,7 +420,11 @@ class Campaign:
             ln, value = self.learned_value(key)
             sent = rec.sites[ln.sender].signal(value)
             c = rec.coupling[ln.name]
-            run = RunData(sent, sent, c.age, np.zeros(sent.size))  # the trajectory alone
+            # The trajectory alone, learned with its link's per-frequency gain: the receiver
+            # predicts the signal's innovation from the rider's, and the two stay alike only
+            # if the same share of each is learned.
+            gain = self.states[ln.name].law.arrays.get("learning_gain")
+            run = RunData(sent, sent, c.age, np.zeros(sent.size), gain)
             self.states[key] = lr.learn(self.states[key], run, system_e, f"iteration {m}",
                                         internet_e)
         return checks

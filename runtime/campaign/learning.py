@@ -6,7 +6,12 @@ along a learned coupling signal that matters at the receiver: one its site takes
 so that it is corrected as faithfully as the signal, and one a predictor takes its second
 point from (the sender's forecast beside P_batt_des), whose learned trajectory the
 correction needs (links.corrections). A rider learns only the sender's trajectory (no
-residual, no Q-filter), is not part of E, and is rolled back with its link's learner.
+residual, no Q-filter), with its link's per-frequency gain (the campaign passes it along: the
+receiver predicts the signal's innovation from the forecast's, which holds only while the
+same share of each is learned; measured on bench/fidelity.py against a noise-aware gain of
+the rider's own: the least improved signal after 10 iterations 88.6 -> 91.2 % at 280 ms,
+83.0 -> 89.1 % at 500 ms, 85.6 -> 88.7 % in the ringing loop), is not part of E, and is
+rolled back with its link's learner.
 """
 
 from __future__ import annotations

@@ -156,6 +156,21 @@ def test_the_first_learning_takes_its_share_of_the_gain_and_the_next_the_whole(n
         assert np.allclose(steps[0.5][1], 0.8 * (d - steps[0.5][0]))
 
 
+def test_a_run_that_brings_its_gain_profile_is_learned_with_it():
+    """A rider learns with its link's per-frequency gain, not an estimate of its own: a
+    profile of 0.25 everywhere moves c_hat by a quarter of the innovation, none by nothing."""
+    from idhil.ilc import gain_profile
+
+    d = disturbance()
+    f = gain_profile.frequencies(0.01)
+    law = AgeAwareLaw(sender_gain=0.8, noise_aware=True, first_gain=1.0)
+    for share in (0.25, 0.0):
+        run = RunData(d, np.zeros(N), np.full(N, 3), np.zeros(N), np.full(f.size, share))
+        state = law.learn(law.initial(N, 0.0), run)
+        assert np.allclose(state.arrays["c_hat"], share * d, atol=1e-9 * np.max(np.abs(d)))
+        assert np.all(state.arrays["learning_gain"] == share)
+
+
 @pytest.mark.parametrize("h", [np.array([1.0, -0.4, 0.2]), np.array([0.8, 0.5])])
 def test_plant_estimated_from_two_runs_matches_the_model(h):
     p = convergence.toeplitz_plant(h, 4096)
