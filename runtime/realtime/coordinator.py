@@ -262,18 +262,7 @@ class Coordinator:
 
     async def _pong(self, site: str, ping_id: int, timeout_s: float
                     ) -> tuple[messages.Pong, int] | None:
-        """The answer to ping `ping_id` of `site` and when it came [ns], or None after
-        timeout_s. Answers to earlier pings that come late are dropped: taken for this one,
-        each ping of the series would read its predecessor's answer and none would count."""
-        deadline = time.monotonic() + timeout_s
-        while (left := deadline - time.monotonic()) > 0:
-            try:
-                got, pong, t4 = await asyncio.wait_for(self.pongs.get(), left)
-            except TimeoutError:
-                return None
-            if got == site and pong.id == ping_id:
-                return pong, t4
-        return None
+        return await answer_to(self.pongs, site, ping_id, timeout_s)
 
     # -- one iteration ---------------------------------------------------------------------
 
@@ -457,3 +446,20 @@ async def run_realtime(camp: Campaign, broker: str | None, auto: bool, iteration
                 operator.say(f"live view of {site}: {url} (Foxglove: Open connection -> "
                              "Foxglove WebSocket)")
             await Coordinator(camp, b.url, operator).main(iterations, progress)
+
+
+async def answer_to(pongs: asyncio.Queue, site: str, ping_id: int, timeout_s: float
+                    ) -> tuple[messages.Pong, int] | None:
+    """From the queue of (site, pong, arrival ns): the answer of `site` to ping `ping_id` and
+    when it came, or None after timeout_s. Answers to earlier pings that come late are
+    dropped: taken for this one, each ping of the series would read its predecessor's answer
+    and none would count."""
+    deadline = time.monotonic() + timeout_s
+    while (left := deadline - time.monotonic()) > 0:
+        try:
+            got, pong, t4 = await asyncio.wait_for(pongs.get(), left)
+        except TimeoutError:
+            return None
+        if got == site and pong.id == ping_id:
+            return pong, t4
+    return None

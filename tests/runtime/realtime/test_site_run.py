@@ -7,6 +7,7 @@ from __future__ import annotations
 import asyncio
 import time
 
+import numpy as np
 import pytest
 
 from idhil.runtime.clocks.wall_clock import ClockConfig, FixedStepClock
@@ -72,11 +73,11 @@ def test_an_estop_during_the_run_ends_it_within_a_step_with_the_cycler_off(run, 
         try:
             clock = FixedStepClock(ClockConfig(dt_s=0.01), steps=site.steps)
 
-            async def press() -> float:
+            async def press() -> tuple[float, int]:
                 while sr.k < at_step:
                     await asyncio.sleep(0.001)
                 sr.estop("operator@test")
-                return time.monotonic()
+                return time.monotonic(), sr.k
 
             pressed = asyncio.create_task(press())
             result = await sr.run(clock.ticks(), lambda: clock.stats().as_dict())
@@ -86,10 +87,13 @@ def test_an_estop_during_the_run_ends_it_within_a_step_with_the_cycler_off(run, 
             await adapter.close()
             await standin.close()
 
-    result, t_press, t_safe, output_on = run(scenario())
+    result, (t_press, k_press), t_safe, output_on = run(scenario())
     assert result.aborted and not output_on
-    ran = int(result.stepped.sum())
-    assert at_step <= ran <= at_step + 2
+    # Judged by the step under way at the press, not by how many were stepped: on a loaded
+    # machine the clock skips steps it is too late for (35 stepped by step 40 has been seen).
+    assert k_press >= at_step
+    ended = int(np.flatnonzero(result.stepped)[-1]) + 1
+    assert ended <= k_press + 2
     # bounded loosely: a loaded 2-core machine; the step itself is 10 ms
     assert t_safe - t_press < 1.0
 
