@@ -11,8 +11,10 @@ import os
 import subprocess
 import sys
 import time
+from itertools import pairwise
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from idhil.runtime.clocks import wall_clock
@@ -186,22 +188,31 @@ def test_a_run_with_no_steps_and_early_exit_release_the_timer():
 
 
 def test_other_tasks_run_while_the_clock_sleeps():
-    async def run() -> int:
-        beats = 0
+    async def run() -> tuple[list[tuple[int, int]], list[int]]:
+        beats: list[int] = []
 
         async def heartbeat() -> None:
-            nonlocal beats
             while True:
                 await asyncio.sleep(0.001)
-                beats += 1
+                beats.append(time.monotonic_ns())
 
         task = asyncio.create_task(heartbeat())
-        await collect(FixedStepClock(ClockConfig(dt_s=0.01), steps=20))
+        ticks = await collect(FixedStepClock(ClockConfig(dt_s=0.01), steps=50))
         task.cancel()
-        return beats
+        return ticks, beats
 
-    # 0.2 s of clock; a 1 ms heartbeat gets many turns unless the clock hogs the loop.
-    assert asyncio.run(run()) > 20
+    # Before a tick on time (the clock slept to its deadline) and at least 5 ms after the one
+    # before, a 1 ms heartbeat gets a turn unless the clock hogs the loop. Judged per such
+    # interval, not by a count over the run: on a loaded machine a late start makes the clock
+    # skip steps and hand out overdue ones without sleeping (one beat in 0.2 s was seen).
+    ticks, beats = asyncio.run(run())
+    origin = min(t - k * 10_000_000 for k, t in ticks)  # the least late step's deadline
+    slept = [(a, b) for (_, a), (k, b) in pairwise(ticks)
+             if b - a >= 5_000_000 and b - (origin + k * 10_000_000) < 2_000_000]
+    assert len(slept) >= 10
+    beat = np.array(beats)
+    for a, b in slept:
+        assert np.any((beat > a) & (beat <= b)), (a, b)
 
 
 def test_a_clock_runs_once_and_config_is_validated():
