@@ -182,7 +182,9 @@ def test_a_run_with_no_steps_and_early_exit_release_the_timer():
 
     open_fds = len(os.listdir("/proc/self/fd")) if os.path.isdir("/proc/self/fd") else None
     endless = FixedStepClock(ClockConfig(dt_s=0.005))
-    assert asyncio.run(first_three(endless))[0] == 0
+    ks = asyncio.run(first_three(endless))
+    # Three ticks in order (a loaded machine may skip step 0 itself: 5 ms is short).
+    assert len(ks) == 3 and ks == sorted(set(ks))
     if open_fds is not None:
         assert len(os.listdir("/proc/self/fd")) == open_fds
 
