@@ -82,13 +82,13 @@ class AgeAwareLaw:
             arrays["gain_profile"] = profile
         if run.gain_profile is not None:
             profile = run.gain_profile
-            arrays["learning_gain"] = profile
         elif self.noise_aware:
             profile = self._noise_aware(state, run, innovation, profile, arrays, g)
         if self.adaptive and g != state.gain and state.gain:
             # The next gain estimate needs the share of the gain this learning applied.
             arrays["learning_gain"] = arrays.get("learning_gain", profile) * (g / state.gain)
-        if self.adaptive or self.noise_aware:
+        if self.adaptive or self.noise_aware or run.gain_profile is not None:
+            arrays["learning_profile"] = profile  # what this learning applied, times g
             new_c_hat = c_hat + g * gain_profile.apply(innovation, profile, self.dt)
         else:
             new_c_hat = c_hat + g * self.sender_gain * innovation

@@ -423,7 +423,7 @@ class Campaign:
             # The trajectory alone, learned with its link's per-frequency gain: the receiver
             # predicts the signal's innovation from the rider's, and the two stay alike only
             # if the same share of each is learned.
-            gain = self.states[ln.name].law.arrays.get("learning_gain")
+            gain = self.states[ln.name].law.arrays.get("learning_profile")
             run = RunData(sent, sent, c.age, np.zeros(sent.size), gain)
             self.states[key] = lr.learn(self.states[key], run, system_e, f"iteration {m}",
                                         internet_e)

@@ -168,7 +168,7 @@ def test_a_run_that_brings_its_gain_profile_is_learned_with_it():
         run = RunData(d, np.zeros(N), np.full(N, 3), np.zeros(N), np.full(f.size, share))
         state = law.learn(law.initial(N, 0.0), run)
         assert np.allclose(state.arrays["c_hat"], share * d, atol=1e-9 * np.max(np.abs(d)))
-        assert np.all(state.arrays["learning_gain"] == share)
+        assert np.all(state.arrays["learning_profile"] == share)
 
 
 @pytest.mark.parametrize("h", [np.array([1.0, -0.4, 0.2]), np.array([0.8, 0.5])])

@@ -200,16 +200,21 @@ def test_what_rides_along_is_corrected_as_faithfully_as_the_coupling_value():
     assert "P_batt:SOC" not in camp.summaries[-1]["signals"]  # not part of E
 
 
-def test_a_rider_learns_with_the_gain_of_the_signal_it_rides_along():
+@pytest.mark.parametrize("adaptive", [False, True])
+def test_a_rider_learns_with_the_gain_of_the_signal_it_rides_along(adaptive):
     # On rigs as they are the noise-aware gain of each signal is its own; the receiver
-    # predicts P_batt_des's innovation from its forecast's, so the two learn alike.
-    camp = Campaign.in_memory(config.with_overrides(config.default(), window=(20.0, 50.0)))
-    camp.run(2)
-    for key in camp.riders:
-        link = key.split(":")[0]
-        gain = camp.states[link].law.arrays["learning_gain"]
-        assert np.ptp(gain) > 0.1  # a profile, not a constant
-        assert np.array_equal(camp.states[key].law.arrays["learning_gain"], gain), key
+    # predicts P_batt_des's innovation from its forecast's, so the two learn alike (with the
+    # adaptive gain profile too, whose first learning takes first_gain once, not twice).
+    cfg = config.with_overrides(config.default(), window=(20.0, 50.0))
+    camp = Campaign.in_memory(replace(cfg, ilc=replace(cfg.ilc, adaptive_gain=adaptive)))
+    for learnings in (1, 2):
+        camp.run(learnings)
+        for key in camp.riders:
+            link = key.split(":")[0]
+            gain = camp.states[link].law.arrays["learning_profile"]
+            assert np.ptp(gain) > 0.1  # a profile, not a constant
+            assert np.array_equal(camp.states[key].law.arrays["learning_profile"], gain), key
+            assert camp.states[key].law.gain == camp.states[link].law.gain
 
 
 def test_e_over_the_internet_signals_is_the_papers_metric_and_physical_deviations_fall():
