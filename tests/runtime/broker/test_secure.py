@@ -324,6 +324,7 @@ def test_the_estop_button_raises_and_clears_but_cannot_run_anything(layout, brok
                                        ("idhil/c/clear", b"clear")]
 
 
+@pytest.mark.slow  # processes of its own
 def test_a_killed_site_leaves_its_own_last_will_but_cannot_forge_another_sites(layout, broker):
     battery_toml = str(layout.principals["battery"].config_file)
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[3])}

@@ -173,6 +173,7 @@ CHILD = textwrap.dedent(
 )
 
 
+@pytest.mark.slow  # processes of its own
 def test_a_process_killed_mid_run_leaves_a_readable_file(tmp_path):
     path = tmp_path / "killed.mcap"
     env = {**os.environ, "PYTHONPATH": str(REPO)}

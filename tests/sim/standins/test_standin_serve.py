@@ -40,6 +40,7 @@ def read_addresses(p: subprocess.Popen[str]) -> dict[str, str]:
     return out
 
 
+@pytest.mark.slow  # processes of its own
 def test_a_dyno_process_prints_its_addresses_answers_on_each_and_stops_on_sigterm(run, tmp_path):
     log = tmp_path / "dyno.jsonl"
     p = spawn("dyno", "--listen", "tcp://127.0.0.1:0", "--listen", "serial+pty://",
@@ -72,6 +73,7 @@ def test_a_dyno_process_prints_its_addresses_answers_on_each_and_stops_on_sigter
     assert entries[0]["value"] == pytest.approx(900 * 3.141592653589793 / 30)
 
 
+@pytest.mark.slow  # processes of its own
 def test_a_bad_listen_url_exits_2_with_one_clear_line():
     p = spawn("cycler", "--listen", "ftp://nowhere")
     _, err = p.communicate(timeout=20)
