@@ -13,8 +13,9 @@ the true clock, and each site process runs on its own wall clock (`SiteClock`).
 
 What a run's records say about the clocks (`step0`, `true_offsets_ms`) is read back from the
 sites' metadata in realtime.json: each site stamps step 0 on its wall clock and on
-CLOCK_MONOTONIC, which is true and shared on one kernel, so the difference between the two
-is the site's true clock offset at that instant.
+CLOCK_MONOTONIC, which is shared on one kernel, so the difference between the two, against
+the same pair of the site on true time in that run (`run_wall_minus_monotonic_ns`), is the
+site's true clock offset at that instant.
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ UDP_RECEIVER = {"P_batt_des": "battery", "P_eng_dmd": "engine", "P_gen": "vehicl
 CLOCKS = {"vehicle": SiteClock(0.0, 0.0), "engine": SiteClock(180.0, 40.0),
           "battery": SiteClock(-250.0, -30.0)}
 ONE_CLOCK = {s: SiteClock() for s in SITES}
+TRUE_SITE = "vehicle"  # on true time in CLOCKS and ONE_CLOCK alike
 CYCLER_URL = "tcp://127.0.0.1:5025"  # the battery lab's own loopback: its rig's LAN
 # E over the Internet link's signal, as the one-host agreement test (test_realtime.py).
 BASE = '[ilc]\nsignals = ["P_batt_des"]\n'
@@ -174,17 +176,14 @@ def realtime_json(root: Path, m: int) -> dict[str, Any]:
     return json.loads((root / f"iter-{m:03d}" / "realtime.json").read_text())
 
 
-def true_wall_minus_monotonic_ns() -> int:
-    """This (unfaked) process's wall clock minus CLOCK_MONOTONIC, ns: true time's mapping."""
-    best = None
-    for _ in range(5):
-        m0 = time.monotonic_ns()
-        w = time.time_ns()
-        m1 = time.monotonic_ns()
-        if best is None or m1 - m0 < best[0]:
-            best = (m1 - m0, w - (m0 + m1) // 2)
-    assert best is not None
-    return best[1]
+def run_wall_minus_monotonic_ns(rt: dict[str, Any]) -> int:
+    """True time's mapping (wall clock minus CLOCK_MONOTONIC, ns) when run `rt`'s step 0
+    began, from the site that keeps true time (the vehicle: `CLOCKS`). Taken from the run,
+    not from this process afterwards: the host pauses the VM now and then and steps its
+    wall clock against CLOCK_MONOTONIC when it resumes (320 ms between a run and its check
+    has been seen), which would show as a false offset of every site."""
+    mono, wall = step0(rt)[TRUE_SITE]
+    return wall - mono
 
 
 def step0(rt: dict[str, Any]) -> dict[str, tuple[int, int]]:

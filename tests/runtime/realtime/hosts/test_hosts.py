@@ -47,9 +47,9 @@ from tests.runtime.realtime.hosts.bed_campaign import (
     ONE_CLOCK,
     BedCampaign,
     realtime_json,
+    run_wall_minus_monotonic_ns,
     step0,
     true_offsets_ms,
-    true_wall_minus_monotonic_ns,
 )
 
 WHY = unavailable()
@@ -126,9 +126,9 @@ def test_the_campaign_learns_across_the_namespaces_on_differing_clocks(skewed):
 
 def test_the_site_clocks_differ_as_the_bed_set_them(skewed):
     root, _ = skewed
-    wm = true_wall_minus_monotonic_ns()
     first, last = realtime_json(root, 0), realtime_json(root, RUNS - 1)
-    t0, t1 = true_offsets_ms(first, wm), true_offsets_ms(last, wm)
+    t0 = true_offsets_ms(first, run_wall_minus_monotonic_ns(first))
+    t1 = true_offsets_ms(last, run_wall_minus_monotonic_ns(last))
     span_s = (step0(last)["vehicle"][0] - step0(first)["vehicle"][0]) / 1e9
     for site, clock in CLOCKS.items():
         assert abs(t0[site] - clock.offset_ms) < 5.0, (site, t0[site])  # plus drift since
@@ -149,10 +149,9 @@ def test_sites_start_step_0_within_1_ms_of_each_other_on_the_true_clock(skewed):
 
 def test_each_offset_estimate_is_within_its_stated_bound_of_the_true_offset(skewed):
     root, _ = skewed
-    wm = true_wall_minus_monotonic_ns()
     for m in range(RUNS):
         rt = realtime_json(root, m)
-        truth = true_offsets_ms(rt, wm)
+        truth = true_offsets_ms(rt, run_wall_minus_monotonic_ns(rt))
         for site in SITES:
             est = rt["clock_offsets"][site]
             error = abs(est["offset_ms"] - truth[site])
@@ -215,8 +214,8 @@ def test_a_namespace_whose_link_goes_down_mid_run_trips_safely_and_the_next_run_
     assert "safe_state" in kinds and ("trip" in kinds or "abort" in kinds), battery
     # The cycler's output went off within 0.5 s of the trip: the stand-in logs on true
     # time, the site on its own clock (250 ms slow).
-    offset_ns = true_offsets_ms(realtime_json(root, 1), true_wall_minus_monotonic_ns())[
-        "battery"] * 1e6
+    rt = realtime_json(root, 1)
+    offset_ns = true_offsets_ms(rt, run_wall_minus_monotonic_ns(rt))["battery"] * 1e6
     trips = [e["t_ns"] for e in battery if e["kind"] == "trip"] or [
         e["t_ns"] for e in battery if e["kind"] == "abort"]
     detected = min(trips) - offset_ns
