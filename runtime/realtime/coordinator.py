@@ -249,7 +249,7 @@ class Coordinator:
                 t1 = time.time_ns()
                 await self.publish(topics.control(self.name), json.dumps(
                     {"cmd": "ping", "site": site, "id": i, "t1": t1}))
-                answer = await self._pong(site, i, 1.0)
+                answer = await answer_to(self.pongs, site, i, 1.0)
                 if answer is None:
                     unanswered += 1
                     continue
@@ -259,10 +259,6 @@ class Coordinator:
             if samples:
                 out[site] = clock_sync.estimate(samples)
         return out
-
-    async def _pong(self, site: str, ping_id: int, timeout_s: float
-                    ) -> tuple[messages.Pong, int] | None:
-        return await answer_to(self.pongs, site, ping_id, timeout_s)
 
     # -- one iteration ---------------------------------------------------------------------
 
