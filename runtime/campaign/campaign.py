@@ -48,6 +48,7 @@ from idhil.runtime.campaign.integrity import (
     read_sealed,
     write_sealed,
 )
+from idhil.runtime.campaign.learning import forecast_share, forecast_target
 from idhil.runtime.campaign.learning import learners as make_learners
 from idhil.runtime.campaign.learning import riders as make_riders
 from idhil.runtime.campaign.references import References
@@ -405,6 +406,7 @@ class Campaign:
                ) -> dict[str, Any]:
         checks = {}
         prev = self._previous_complete(m)
+        applied = {s: self.states[s].law.arrays.get("c_hat") for s in self.learners}
         for s, lr in self.learners.items():
             c = rec.coupling[s]
             run = RunData(c.sender, c.receiver, c.age, c.correction)
@@ -416,6 +418,7 @@ class Campaign:
             chk = lr.law.check(st.law, run, before, rec.dt)
             checks[s] = {"monotonic": chk.monotonic, "worst": chk.worst, "message": chk.message(s)}
             self.states[s] = lr.learn(st, run, system_e, f"iteration {m}", internet_e)
+        predictors = self.case.predictors() if self.riders else {}
         for key, lr in self.riders.items():
             ln, value = self.learned_value(key)
             sent = rec.sites[ln.sender].signal(value)
@@ -424,6 +427,12 @@ class Campaign:
             # predicts the signal's innovation from the rider's, and the two stay alike only
             # if the same share of each is learned.
             gain = self.states[ln.name].law.arrays.get("learning_profile")
+            p = predictors.get(ln.name)
+            f_hat, c_hat = self.states[key].law.arrays.get("c_hat"), applied.get(ln.name)
+            if p is not None and p.kind == "forecast" and value == p.forecast and (
+                    f_hat is not None and c_hat is not None):
+                share = forecast_share(self.cfg.ilc, p.horizon, rec.dt)
+                sent = forecast_target(sent, f_hat, c.sender, c_hat, p.horizon, share)
             run = RunData(sent, sent, c.age, np.zeros(sent.size), gain)
             self.states[key] = lr.learn(self.states[key], run, system_e, f"iteration {m}",
                                         internet_e)

@@ -12,12 +12,26 @@ same share of each is learned; measured on bench/fidelity.py against a noise-awa
 the rider's own: the least improved signal after 10 iterations 88.6 -> 91.2 % at 280 ms,
 83.0 -> 89.1 % at 500 ms, 85.6 -> 88.7 % in the ringing loop), is not part of E, and is
 rolled back with its link's learner.
+
+The forecast's rider splits its innovation nu_f = f - f_hat in two (`forecast_target`): the
+sender's own innovation H steps on, nu(k + H) (what the forecast is a forecast of), learned
+at the link's gain like the link itself, and the forecast's error nu_f(k) - nu(k + H),
+learned at a share of it (`forecast_share`). The forecast assumes the receiver delivers at
+once what the sender asks; over a long horizon it errs with the receiver's own error, which
+the learning is removing run after run, so learning that error in full corrects the next
+run for an error it no longer has (measured on bench/fidelity.py, seeds 1-3: with the full
+gain, run 2 rose 3.3-6.8 % above run 1 at 280 ms and 8.7-9.8 % at 500 ms, and the ideal rigs
+at 280 ms ended at E/E0 0.195; at 0.6 of it none rose and the ideal rigs ended at 0.038;
+at 70 ms the full gain learns the ideal rigs ten times lower, 0.0005 against 0.004).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import replace
+
+import numpy as np
 
 from idhil.ilc.age_aware import AgeAwareLaw
 from idhil.ilc.law import Law
@@ -77,3 +91,27 @@ def riders(ilc: IlcConfig, dt: float, links: tuple[LinkSpec, ...],
                                     law.noise_aware, law.first_gain)
                 out[key] = Learner(key, rider, guard)
     return out
+
+
+def forecast_share(ilc: IlcConfig, horizon_steps: int, dt: float) -> float:
+    """The share of the link's gain at which a forecast's own error is learned: 1 up to
+    `ilc.forecast_error_horizon_ms`, sqrt(that / horizon) beyond (module docstring)."""
+    reference_s = ilc.forecast_error_horizon_ms * 1e-3
+    horizon_s = horizon_steps * dt
+    if reference_s <= 0.0 or horizon_s <= reference_s:
+        return 1.0
+    return math.sqrt(reference_s / horizon_s)
+
+
+def forecast_target(forecast: np.ndarray, forecast_hat: np.ndarray, sender: np.ndarray,
+                    sender_hat: np.ndarray, horizon_steps: int, share: float) -> np.ndarray:
+    """What the forecast's rider learns towards, so that it learns the sender's innovation H
+    steps on in full and the forecast's own error at `share` (module docstring): with
+    nu = sender - sender_hat and the hats those the run applied,
+        f_hat + nu(k + H) + share (f - f_hat - nu(k + H)),
+    nu held at its last value past the end of the run. share 1 gives f itself."""
+    n = forecast.size
+    ahead = np.minimum(np.arange(n) + horizon_steps, n - 1)
+    nu_ahead = (sender - sender_hat[:n])[ahead]
+    f_hat = forecast_hat[:n]
+    return f_hat + nu_ahead + share * (forecast - f_hat - nu_ahead)

@@ -272,6 +272,14 @@ class IlcConfig:
             (bench/fidelity.py): at the 70 ms default (two model steps) as good as four
             model steps on rigs as they are at half the cost, while a fixed count of two lets
             the 280 and 500 ms rows fall apart.
+        forecast_error_horizon_ms: [ms] age law with a forecast predictor: the forecast's
+            rider learns the sender's innovation H steps on at its link's gain, and the
+            forecast's own error (what it missed of that) at a share min(1, sqrt(this / H))
+            of it, H the forecast horizon (runtime.campaign.learning); 0: the link's gain at
+            every horizon. Default: 110 ms, measured (bench/fidelity.py, seeds 1-3): the
+            70 ms rows learn as before, while the 280 and 500 ms rows no longer rise on run 2
+            (a forecast over a long horizon errs with the receiver's own error, which the
+            learning is removing).
     """
 
     signals: tuple[str, ...] = SIGNALS
@@ -296,6 +304,7 @@ class IlcConfig:
     predictor_gain: float = 0.75
     predictor_max_steps: int = 0
     forecast_stride_steps: int = 4
+    forecast_error_horizon_ms: float = 110.0
 
 
 @dataclass(frozen=True)

@@ -114,7 +114,8 @@ def _learning(cfg: Config) -> None:
         _need(k in SIGNALS, f"ilc.override.{k}", "no such coupling signal")
     _nonneg([("ilc.guard_margin", ilc.guard_margin), ("ilc.kp", ilc.kp),
              ("ilc.guard_internet_margin", ilc.guard_internet_margin),
-             ("ilc.residual_kp", ilc.residual_kp), ("ilc.q_cutoff_hz", ilc.q_cutoff_hz)])
+             ("ilc.residual_kp", ilc.residual_kp), ("ilc.q_cutoff_hz", ilc.q_cutoff_hz),
+             ("ilc.forecast_error_horizon_ms", ilc.forecast_error_horizon_ms)])
     _need(0 < ilc.guard_gain_factor <= 1, "ilc.guard_gain_factor", "must be in (0, 1]")
     _need(0 < ilc.sender_gain <= 1, "ilc.sender_gain", "must be in (0, 1]")
     _need(0 < ilc.first_gain <= 1, "ilc.first_gain", "must be in (0, 1]")
