@@ -425,7 +425,8 @@ class Campaign:
             c = rec.coupling[ln.name]
             # The trajectory alone, learned with its link's per-frequency gain: the receiver
             # predicts the signal's innovation from the rider's, and the two stay alike only
-            # if the same share of each is learned.
+            # if the same share of each is learned. A forecast learns what it forecasts at that
+            # gain and its own error at a share (learning.forecast_target).
             gain = self.states[ln.name].law.arrays.get("learning_profile")
             p = predictors.get(ln.name)
             f_hat, c_hat = self.states[key].law.arrays.get("c_hat"), applied.get(ln.name)
