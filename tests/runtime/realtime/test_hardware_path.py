@@ -15,7 +15,11 @@ stand-ins' own clocks are not the sites' either; and the stand-ins' sensors have
 noise (a few hundred W on P_gen and P_batt each step). A stand-in does not vary from run to
 run (it has no run index), so the models run under the nominal conditions, with their
 dynamics (current loop, speed loop) but without noise. Stated bound: battery and generator
-power within 2 % of their RMS, vehicle speed within 0.05 kph RMS.
+power within 2 % of their RMS, vehicle speed within 0.08 kph RMS. The speed's difference is
+the engine's EV/HEV switch at t = 5.6 s answered a step or two later by the rigs (up to
+0.1 kph there), so it moves with the host's load: measured 0.031-0.036 kph quiet and beside
+two busy loops, 0.052 once in CI's slow layer (where 0.05 was the bound); a power scaled 2 %
+wrong would move it by tenths of a kph.
 """
 
 import json
@@ -102,4 +106,4 @@ def test_rigs_and_in_site_models_agree_within_the_stated_tolerance(rig_campaign)
         diff = np.sqrt(np.mean((rig - model) ** 2))
         assert diff < 0.02 * np.sqrt(np.mean(model**2)), (sig, diff)
     dv = sites["vehicle"].signal("v") - models.signal("vehicle", "v")
-    assert np.sqrt(np.mean(dv**2)) * 3.6 < 0.05
+    assert np.sqrt(np.mean(dv**2)) * 3.6 < 0.08
