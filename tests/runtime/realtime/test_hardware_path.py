@@ -18,8 +18,8 @@ dynamics (current loop, speed loop) but without noise. Stated bound: battery and
 power within 2 % of their RMS, vehicle speed within 0.08 kph RMS. The speed's difference is
 the engine's EV/HEV switch at t = 5.6 s answered a step or two later by the rigs (up to
 0.1 kph there), so it moves with the host's load: measured 0.031-0.036 kph quiet and beside
-two busy loops, 0.052 once in CI's slow layer (where 0.05 was the bound); a power scaled 2 %
-wrong would move it by tenths of a kph.
+two busy loops, 0.052 once in CI's slow layer (where 0.05 was the bound). Delivered power
+2 % off throughout would be about 1 % of speed, 0.1 kph of the window's 10.6 kph RMS.
 """
 
 import json
