@@ -24,10 +24,12 @@ row says 15. Columns:
 
 Also the wall time of a 15-iteration `idhil demo`.
 
-    python bench/fidelity.py [--json] [--markdown] [--quick]
+    python bench/fidelity.py [--json] [--markdown] [--quick] [--only TEXT] [--seed N]
 
 (--markdown: the README's table; `--markdown --from bench/results/fidelity.json` prints it
-from a run already made.)
+from a run already made. --only: the rows whose name contains TEXT; --seed: every row with
+that run.seed, to see how a figure moves with the draws of delays, noise and variation. Both
+write bench/results/fidelity-seed<N>[-rows].json, not the table's fidelity.json.)
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ import sys
 import tempfile
 import time
 from dataclasses import replace
+from functools import partial
 from multiprocessing import Pool
 from pathlib import Path
 from typing import Any
@@ -80,8 +83,11 @@ SCENARIOS = [
 ]
 
 
-def build(sc: dict[str, Any]) -> config.Config:
+def build(sc: dict[str, Any], seed: int | None = None) -> config.Config:
+    """The row's configuration; `seed` in place of the config's run.seed (None: keep it)."""
     cfg = config.load(f"builtin:{sc['preset']}") if sc["preset"] else config.default()
+    if seed is not None:
+        cfg = config.with_overrides(cfg, seed=seed)
     ch = dict(sc["changes"])
     if "delay" in ch:
         cfg = config.with_overrides(cfg, delay=ch.pop("delay"))
@@ -120,8 +126,8 @@ def uncompensated(cfg: config.Config) -> dict[str, float]:
     return camp.summaries[0]["reference_rms"]
 
 
-def run_row(sc: dict[str, Any]) -> dict[str, Any]:
-    cfg = build(sc)
+def run_row(sc: dict[str, Any], seed: int | None = None) -> dict[str, Any]:
+    cfg = build(sc, seed)
     base = uncompensated(cfg)
     camp = Campaign.in_memory(cfg)
     per_run: list[np.ndarray] = []
@@ -209,16 +215,24 @@ def main() -> None:
     ap.add_argument("--markdown", action="store_true", help="print the README's table")
     ap.add_argument("--from", dest="source", help="a fidelity.json to print instead of running")
     ap.add_argument("--quick", action="store_true", help="the first three rows only")
+    ap.add_argument("--only", metavar="TEXT",
+                    help="the rows whose name contains TEXT only (no demo timing)")
+    ap.add_argument("--seed", type=int,
+                    help="run.seed of every row (default: the config's, 1)")
     args = ap.parse_args()
     if args.source:
         print(markdown(json.loads(Path(args.source).read_text())["rows"]))
         return
     rows_in = SCENARIOS[:3] if args.quick else SCENARIOS
+    if args.only:
+        rows_in = [r for r in rows_in if args.only in r["name"]]
+        if not rows_in:
+            sys.exit(f"fidelity: no row's name contains '{args.only}'")
     t0 = time.perf_counter()
     with Pool(2) as pool:
-        rows = pool.map(run_row, rows_in, chunksize=1)
+        rows = pool.map(partial(run_row, seed=args.seed), rows_in, chunksize=1)
     bench_wall = time.perf_counter() - t0
-    demo = demo_wall()
+    demo = None if args.only else demo_wall()
     out = sys.stderr if args.json else sys.stdout
     print(f"{'scenario':<44} {'E/E0@1':>6} {'@5':>6} {'@last':>6} {'E_int':>6} {'floor':>6} "
           f"{'rise':>6} {'P_batt kW: hold':>15} {'run 0':>6} {'last':>6} {'down':>6} "
@@ -234,14 +248,21 @@ def main() -> None:
               f"{kw['uncompensated']:15.3f} {kw['run0']:6.3f} {kw['last']:6.3f} "
               f"{worst_down:6.1%} {r['worst_2s_window']:5.2f} {r['worst_2s_excess_kw']:6.2f}",
               file=out)
-    print(f"15-iteration demo wall time: {demo:.1f} s; benchmark {bench_wall:.0f} s", file=out)
+    if demo is not None:
+        print(f"15-iteration demo wall time: {demo:.1f} s", file=out)
+    print(f"benchmark {bench_wall:.0f} s" + (f", seed {args.seed}" if args.seed else ""),
+          file=out)
     if args.markdown:
         print(markdown(rows), file=out)
-    result = {"rows": rows, "demo_wall_s": demo}
+    result = {"rows": rows, "demo_wall_s": demo, "seed": args.seed}
     if args.json:
         print(json.dumps(result))
     Path("bench/results").mkdir(exist_ok=True)
-    Path("bench/results/fidelity.json").write_text(json.dumps(result, indent=1))
+    # A seed's or a selection's rows do not replace the table's (the README reads that).
+    tags = ([f"seed{args.seed}"] if args.seed is not None else []) + (["rows"] if args.only
+                                                                      else [])
+    name = "-".join(["fidelity", *tags]) + ".json"
+    Path("bench/results", name).write_text(json.dumps(result, indent=1))
 
 
 if __name__ == "__main__":
