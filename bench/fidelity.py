@@ -215,8 +215,8 @@ def main() -> None:
     ap.add_argument("--markdown", action="store_true", help="print the README's table")
     ap.add_argument("--from", dest="source", help="a fidelity.json to print instead of running")
     ap.add_argument("--quick", action="store_true", help="the first three rows only")
-    ap.add_argument("--only", metavar="TEXT",
-                    help="the rows whose name contains TEXT only (no demo timing)")
+    ap.add_argument("--only", metavar="TEXT", action="append",
+                    help="the rows whose name contains TEXT only (no demo timing); repeatable")
     ap.add_argument("--seed", type=int,
                     help="run.seed of every row (default: the config's, 1)")
     args = ap.parse_args()
@@ -225,9 +225,9 @@ def main() -> None:
         return
     rows_in = SCENARIOS[:3] if args.quick else SCENARIOS
     if args.only:
-        rows_in = [r for r in rows_in if args.only in r["name"]]
+        rows_in = [r for r in rows_in if any(t in r["name"] for t in args.only)]
         if not rows_in:
-            sys.exit(f"fidelity: no row's name contains '{args.only}'")
+            sys.exit(f"fidelity: no row's name contains any of {args.only}")
     t0 = time.perf_counter()
     with Pool(2) as pool:
         rows = pool.map(partial(run_row, seed=args.seed), rows_in, chunksize=1)
