@@ -11,6 +11,13 @@ The second public figure, E over the signals that cross an Internet link (the pa
 the delayed loop rings, a learning step amplifies the ringing on the Internet signal first,
 while the LAN signals' noise keeps E over all of them almost where it was (measured: E +0.7 %,
 E over P_batt_des +27 %, and a run later +33 % and +100 %).
+While it is watched, a run whose E over the Internet signals is the best yet is learned from
+even if E over all signals rose: on the case study such a run is one in which the PMS moved
+an EV/hybrid switch back to the zero-delay run's step while the learned trajectories still
+expected it a step off, so the LAN signals' error rose at that step while every deviation
+from the zero-delay run fell (measured, ideal rigs, seed 3: E 0.099 -> 0.172, P_eng_dmd's
+deviation 74 -> 0.3 W); falling back from it kept the switch a step off for the rest of the
+campaign (E/E0 0.098 after 10; learned from, 0.0016).
 """
 
 from __future__ import annotations
@@ -64,7 +71,9 @@ class Learner:
         if internet_e is not None:
             best_int = min(best_int, internet_e)
         why = ""
-        if state.best is not None and system_e > state.best_e * (1.0 + self.guard.margin):
+        internet_best_yet = watched and internet_e < state.best_internet_e
+        if (state.best is not None and system_e > state.best_e * (1.0 + self.guard.margin)
+                and not internet_best_yet):
             why = (f"E {system_e:.4g} exceeds best {state.best_e:.4g} by more than "
                    f"{self.guard.margin:.0%}")
         elif (state.best is not None and watched

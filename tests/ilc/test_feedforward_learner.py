@@ -68,6 +68,24 @@ def test_the_guard_also_falls_back_when_e_over_the_internet_signals_rises_past_i
                                    0.7), run_with_error(np.ones(3)), 0.905, "", 0.91).events
 
 
+def test_a_run_with_the_best_internet_e_yet_is_learned_from_though_e_rose():
+    """E over all signals 10 % above its best while E over the Internet signals is the best
+    yet (a discrete event moved back to the zero-delay run's step): learned from, no event;
+    without the Internet guard the E guard falls back as before."""
+    lr = Learner("x", p_law(1.0), Guard(margin=0.02, gain_factor=0.5, internet_margin=0.2))
+    st1 = lr.learn(lr.start(3), run_with_error(np.ones(3)), 1.0, "iteration 0", 1.0)
+    st2 = lr.learn(st1, run_with_error(np.ones(3)), 0.9, "iteration 1", 0.7)
+    kept = lr.learn(st2, run_with_error(np.ones(3)), 0.99, "iteration 2", 0.6)
+    assert np.allclose(kept.law.arrays["u"], 3.0) and not kept.events
+    assert kept.best_e == pytest.approx(0.9) and kept.best_internet_e == pytest.approx(0.6)
+    again = lr.learn(kept, run_with_error(np.ones(3)), 0.99, "iteration 3", 0.65)
+    assert np.allclose(again.law.arrays["u"], 1.0)  # not the best yet: back to run 1's
+    off = Learner("x", p_law(1.0), Guard(margin=0.02, gain_factor=0.5, internet_margin=0.0))
+    o2 = off.learn(off.learn(off.start(3), run_with_error(np.ones(3)), 1.0, "", 1.0),
+                   run_with_error(np.ones(3)), 0.9, "", 0.7)
+    assert "exceeds best" in off.learn(o2, run_with_error(np.ones(3)), 0.99, "", 0.6).events[-1]
+
+
 def test_learner_state_round_trips_through_arrays():
     lr = Learner("x", p_law(0.7))
     st = lr.learn(lr.start(5, 1.5), run_with_error(np.arange(5.0)), 2.0, "", 0.5)
