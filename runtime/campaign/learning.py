@@ -20,9 +20,10 @@ learned at a share of it (`forecast_share`). The forecast assumes the receiver d
 once what the sender asks; over a long horizon it errs with the receiver's own error, which
 the learning is removing run after run, so learning that error in full corrects the next
 run for an error it no longer has (measured on bench/fidelity.py, seeds 1-3: with the full
-gain, run 2 rose 3.3-6.8 % above run 1 at 280 ms and 8.7-9.8 % at 500 ms, and the ideal rigs
-at 280 ms ended at E/E0 0.195; at 0.6 of it none rose and the ideal rigs ended at 0.038;
-at 70 ms the full gain learns the ideal rigs ten times lower, 0.0005 against 0.004).
+gain, run 2 rose 3.3-6.8 % above the best at 280 ms and 8.7-9.8 % at 500 ms, and the ideal
+rigs at 280 ms ended at E/E0 0.195; at the shares the default gives there, 0.61 and 0.46,
+none rose, and the ideal rigs at 280 ms ended at 0.12; at 70 ms the full gain learns the
+ideal rigs ten times lower than 0.6 of it would, 0.0005 against 0.004).
 """
 
 from __future__ import annotations
