@@ -7,6 +7,11 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.idhil-installed
 ITER   ?= 15
 
+# Bytecode caches, even where the shell asks for none: each pytest worker and each site
+# process of the slow layer would otherwise compile idhil and re-rewrite every test module
+# afresh (some 4 s per worker of the fast layer). __pycache__ is git-ignored.
+unexport PYTHONDONTWRITEBYTECODE
+
 .PHONY: demo test test-fast test-hosts bench lint mosquitto faketime clean
 
 $(STAMP): pyproject.toml

@@ -13,18 +13,17 @@ from idhil.runtime.sites import case_study
 WINDOW = (0.0, 180.0)  # six stops: accelerations, regeneration, the engine switching on
 
 
-def battery_deviation(cfg) -> float:
-    cs = case_study.build(cfg)
-    rec = lockstep.run(cs.sites, cs.links, cs.schedules(0))
-    ref = lockstep.run(cs.sites, cs.links, cs.schedules(0, zero_delay=True))
-    d = rec.signal("battery", "P_batt") - ref.signal("battery", "P_batt")
-    return float(np.sqrt(np.mean(d**2)))
-
-
 def test_battery_power_deviates_from_the_reference_more_for_longer_delays():
     base = config.with_overrides(config.default(), window=WINDOW)
-    dev = {ms: battery_deviation(config.with_overrides(base, delay=f"const:{ms}"))
-           for ms in (30, 70, 150)}
+    cs = case_study.build(base)
+    # The zero-delay reference is the same whatever the delay: one run for the three.
+    ref = lockstep.run(cs.sites, cs.links, cs.schedules(0, zero_delay=True)).signal(
+        "battery", "P_batt")
+    dev = {}
+    for ms in (30, 70, 150):
+        cs = case_study.build(config.with_overrides(base, delay=f"const:{ms}"))
+        d = lockstep.run(cs.sites, cs.links, cs.schedules(0)).signal("battery", "P_batt") - ref
+        dev[ms] = float(np.sqrt(np.mean(d**2)))
     assert dev[70] > 1.5e3, dev  # visible: over 1.5 kW RMS on a signal of about 100 kW RMS
     assert dev[30] < dev[70] < dev[150]
 

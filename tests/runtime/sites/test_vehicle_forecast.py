@@ -15,7 +15,9 @@ from idhil.runtime.sites import case_study
 
 
 def _first_run(lag_s: float):
-    cfg = config.default()
+    """Run 0 over the cycle's first 200 s (stops, accelerations, regeneration, the engine
+    switching on: the ratios below are those of the whole cycle within 0.02)."""
+    cfg = config.with_overrides(config.default(), window=(0.0, 200.0))
     cfg = replace(cfg, vehicle_site=replace(cfg.vehicle_site, forecast_generator_lag_s=lag_s))
     camp = Campaign.in_memory(config.validate(cfg))
     rec, _ = camp.run_lockstep(0)
