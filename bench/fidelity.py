@@ -18,6 +18,13 @@ row says 15. Columns:
   deviates by at least JUDGED_W (where run 0 is all but exact, e.g. at standstill, a ratio
   says nothing: the JSON keeps that ratio over all windows as worst_2s_window_all); and the
   largest excess of a window's deviation over run 0's in kW (2 s kW), over all windows;
+- at most: where the signal that went down least could go, given what does not repeat: the
+  last feedforward applied in REPLAYS more runs (fresh noise, variation and delays, nothing
+  learned), 1 - its deviation floor (runtime.campaign.floor.deviation_floor: the RMS of
+  the replays' differences / sqrt(2)) against the uncompensated run; the JSON has it for
+  every signal (floor_down), the replays' own reduction (replays_down), and the worst ratio
+  of a replay's 2-s window to another's (replays_2s_scatter: what chance alone makes of a
+  window, for the same trajectory);
 - in the JSON, mode_steps_off: the steps of the last run in which the PMS is in another mode
   than in its reference (a switch a step early or late), and the share of P_eng_dmd's
   deviation energy in them (a switch moves the engine's demand by kilowatts in one step).
@@ -25,6 +32,7 @@ row says 15. Columns:
 Also the wall time of a 15-iteration `idhil demo`.
 
     python bench/fidelity.py [--json] [--markdown] [--quick] [--only TEXT] [--seed N]
+                             [--replays N]
 
 (--markdown: the README's table; `--markdown --from bench/results/fidelity.json` prints it
 from a run already made. --only: the rows whose name contains TEXT; --seed: every row with
@@ -48,12 +56,14 @@ from typing import Any
 
 import numpy as np
 
-from idhil.runtime.campaign.campaign import Campaign
+from idhil.runtime.campaign.campaign import Campaign, reference_differences
+from idhil.runtime.campaign.floor import deviation_floor
 from idhil.runtime.config import schema as config
 
 DEVIATIONS = ("P_batt_des", "P_eng_dmd", "P_gen", "P_batt", "v_kph", "SOC_pct", "fuel_g")
 WINDOW_S = 2.0
 JUDGED_W = 100.0  # [W] run 0's window deviation from which a ratio to it is judged
+REPLAYS = 4  # runs of the last feedforward after the campaign, for the deviations' floors
 
 
 def scenario(name: str, preset: str | None = None, iterations: int = 10, **changes: Any
@@ -126,7 +136,30 @@ def uncompensated(cfg: config.Config) -> dict[str, float]:
     return camp.summaries[0]["reference_rms"]
 
 
-def run_row(sc: dict[str, Any], seed: int | None = None) -> dict[str, Any]:
+def replayed(camp: Campaign, base: dict[str, float], count: int
+             ) -> tuple[dict[str, float], dict[str, float], float | None]:
+    """(floor_down, replays_down, 2-s scatter): the campaign's last feedforward in `count`
+    more runs; the scatter is the worst ratio of one replay's 2-s window of battery-power
+    deviation to another's, over the windows the other deviates by JUDGED_W or more in
+    (what the same trajectory makes of a window from run to run, by chance)."""
+    first = camp.summaries[-1]["index"] + 1
+    runs, wins = [], []
+    for m in range(first, first + count):
+        rec, ref = camp.run_lockstep(m)[0], camp.reference(m)
+        runs.append(reference_differences(rec, ref))
+        wins.append(windows(rec, ref))
+    floor = deviation_floor(runs)
+    keys = [k for k in DEVIATIONS if base[k] > 0 and k in floor]
+    mean_sq = {k: float(np.mean([np.nanmean(r[k] ** 2) for r in runs])) for k in keys}
+    scatter = max((float(np.max(a[b >= JUDGED_W] / b[b >= JUDGED_W]))
+                   for a in wins for b in wins if a is not b and np.any(b >= JUDGED_W)),
+                  default=None)
+    return ({k: 1.0 - floor[k] / base[k] for k in keys},
+            {k: 1.0 - float(np.sqrt(mean_sq[k])) / base[k] for k in keys}, scatter)
+
+
+def run_row(sc: dict[str, Any], seed: int | None = None, replays: int = REPLAYS
+            ) -> dict[str, Any]:
     cfg = build(sc, seed)
     base = uncompensated(cfg)
     camp = Campaign.in_memory(cfg)
@@ -160,6 +193,8 @@ def run_row(sc: dict[str, Any], seed: int | None = None) -> dict[str, Any]:
     worst_all = max(float(np.max(w / np.maximum(first, 1.0))) for w in per_run[1:])
     worst_excess = max(float(np.max(w - first)) for w in per_run[1:]) / 1e3
     marks = sorted({1, 5, sc["iterations"]})
+    floor_down, replays_down, scatter = (replayed(camp, base, replays) if replays >= 2
+                                         else ({}, {}, None))
     return {
         "name": sc["name"], "preset": sc["preset"], "changes": sc["changes"],
         "iterations": sc["iterations"],
@@ -171,6 +206,8 @@ def run_row(sc: dict[str, Any], seed: int | None = None) -> dict[str, Any]:
                       "run0": s[0]["reference_rms"]["P_batt"] / 1e3,
                       "last": last["reference_rms"]["P_batt"] / 1e3},
         "down": down, "down_vs_run0": down_run0,
+        "floor_down": floor_down, "replays_down": replays_down,
+        "replays_2s_scatter": scatter,
         "worst_2s_window": worst_window,
         "worst_2s_window_all": worst_all,
         "worst_2s_excess_kw": worst_excess,
@@ -192,8 +229,8 @@ def demo_wall() -> float:
 def markdown(rows: list[dict[str, Any]]) -> str:
     """The README's table of the rows."""
     head = ("| scenario | E/E0 @1 | @5 | @last | E Internet | floor | rise | P_batt dev kW: "
-            "uncompensated | run 0 | last | down: P_batt | least (signal) | 2 s window vs run 0 "
-            "| guard |")
+            "uncompensated | run 0 | last | down: P_batt | least (signal) | at most | "
+            "2 s window vs run 0 | guard |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
         e, kw = r["E_ratio"], r["P_batt_kw"]
@@ -203,10 +240,16 @@ def markdown(rows: list[dict[str, Any]]) -> str:
             f"| {name} | {e['1']:.3f} | {e['5']:.3f} | {e[str(r['iterations'])]:.3f} | "
             f"{r['E_ratio_internet']:.3f} | {r['floor_ratio']:.3f} | {r['worst_rise']:.0%} | "
             f"{kw['uncompensated']:.2f} | {kw['run0']:.2f} | {kw['last']:.2f} | "
-            f"{r['down']['P_batt']:.0%} | {r['down'][least]:.0%} ({least}) | "
-            f"{r['worst_2s_window']:.2f}x, +{r['worst_2s_excess_kw']:.2f} kW | "
+            f"{r['down']['P_batt']:.0%} | {r['down'][least]:.1%} ({least}) | "
+            f"{_at_most(r, least)} | {r['worst_2s_window']:.2f}x, "
+            f"+{r['worst_2s_excess_kw']:.2f} kW | "
             f"{r['guard_events']} |")
     return "\n".join(lines)
+
+
+def _at_most(row: dict[str, Any], signal: str) -> str:
+    floor = row.get("floor_down", {}).get(signal)
+    return "" if floor is None else f"{floor:.1%}"
 
 
 def main() -> None:
@@ -219,6 +262,9 @@ def main() -> None:
                     help="the rows whose name contains TEXT only (no demo timing); repeatable")
     ap.add_argument("--seed", type=int,
                     help="run.seed of every row (default: the config's, 1)")
+    ap.add_argument("--replays", type=int, default=REPLAYS,
+                    help=f"runs of the last feedforward for the floors (default {REPLAYS}; "
+                         "0: none)")
     args = ap.parse_args()
     if args.source:
         print(markdown(json.loads(Path(args.source).read_text())["rows"]))
@@ -230,23 +276,26 @@ def main() -> None:
             sys.exit(f"fidelity: no row's name contains any of {args.only}")
     t0 = time.perf_counter()
     with Pool(2) as pool:
-        rows = pool.map(partial(run_row, seed=args.seed), rows_in, chunksize=1)
+        row = partial(run_row, seed=args.seed, replays=args.replays)
+        rows = pool.map(row, rows_in, chunksize=1)
     bench_wall = time.perf_counter() - t0
     demo = None if args.only else demo_wall()
     out = sys.stderr if args.json else sys.stdout
     print(f"{'scenario':<44} {'E/E0@1':>6} {'@5':>6} {'@last':>6} {'E_int':>6} {'floor':>6} "
           f"{'rise':>6} {'P_batt kW: hold':>15} {'run 0':>6} {'last':>6} {'down':>6} "
-          f"{'2 s':>5} {'2 s kW':>6}", file=out)
+          f"{'at most':>7} {'2 s':>5} {'2 s kW':>6}", file=out)
     for r in rows:
         e = r["E_ratio"]
         last = e[str(r["iterations"])]
         kw = r["P_batt_kw"]
-        worst_down = min(r["down"].values())
+        least = min(r["down"], key=r["down"].get)
+        worst_down = r["down"][least]
         name = r["name"] + (f" ({r['iterations']})" if r["iterations"] != 10 else "")
         print(f"{name:<44} {e['1']:6.3f} {e['5']:6.3f} {last:6.3f} "
               f"{r['E_ratio_internet']:6.3f} {r['floor_ratio']:6.3f} {r['worst_rise']:6.1%} "
               f"{kw['uncompensated']:15.3f} {kw['run0']:6.3f} {kw['last']:6.3f} "
-              f"{worst_down:6.1%} {r['worst_2s_window']:5.2f} {r['worst_2s_excess_kw']:6.2f}",
+              f"{worst_down:6.1%} {_at_most(r, least):>7} {r['worst_2s_window']:5.2f} "
+              f"{r['worst_2s_excess_kw']:6.2f}",
               file=out)
     if demo is not None:
         print(f"15-iteration demo wall time: {demo:.1f} s", file=out)

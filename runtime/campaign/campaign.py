@@ -505,18 +505,21 @@ def reference_deviation(rec: RunRecord, ref: RunRecord) -> dict[str, float]:
     """RMS deviation of a run from its zero-delay reference: each coupling signal as sent
     [W], and what a test-cell engineer looks at: vehicle speed [kph], SOC [%] and the fuel
     used so far [g] (README "Records")."""
-    out = {}
-    for s in rec.coupling:
-        out[s] = _rms_finite(rec.coupling[s].sender - ref.coupling[s].sender)
+    return {k: _rms_finite(d) for k, d in reference_differences(rec, ref).items()}
+
+
+def reference_differences(rec: RunRecord, ref: RunRecord) -> dict[str, np.ndarray]:
+    """Run less its zero-delay reference, step by step, for each of reference_deviation's
+    keys (in its units)."""
+    out = {s: rec.coupling[s].sender - ref.coupling[s].sender for s in rec.coupling}
     physical = (("v_kph", "vehicle", "v", 3.6), ("SOC_pct", "battery", "SOC", 100.0))
     for key, site, name, scale in physical:
         if site in rec.sites and site in ref.sites:
-            out[key] = scale * _rms_finite(rec.sites[site].signal(name)
-                                           - ref.sites[site].signal(name))
+            out[key] = scale * (rec.sites[site].signal(name) - ref.sites[site].signal(name))
     if "engine" in rec.sites and "engine" in ref.sites:
         def fuel(r: RunRecord) -> np.ndarray:
             return np.cumsum(np.nan_to_num(r.sites["engine"].signal("fuel_rate"))) * r.dt * 1e3
-        out["fuel_g"] = _rms_finite(fuel(rec) - fuel(ref))
+        out["fuel_g"] = fuel(rec) - fuel(ref)
     return out
 
 

@@ -17,12 +17,20 @@ keeps the smallest. It uses nothing but the runs' records, as on a rig, where th
 noise-free reference to compare with.
 
 `floor_ratio` is that floor on the scale of E/E^0 (eq. 2-3 with the baseline's weights).
+
+The same reasoning bounds what any law can do to a deviation from the zero-delay reference
+(a simulation's figure: on a rig there is no reference). Runs made with one and the same
+feedforward deviate by d^m = r + n^m, r what the trajectory leaves that repeats, n^m what
+the run's own noise and variation make of the delay; the RMS of (d^a - d^b) / sqrt(2) over
+pairs of such runs is that of n, which no feedforward trajectory can cancel (it is added to
+what the loop does with the noise, not to the noise): `deviation_floor`.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
+from itertools import combinations
 
 import numpy as np
 
@@ -65,3 +73,23 @@ def ratio(floor_norms: Mapping[str, float], baseline_norms: Mapping[str, float])
         return float("nan")
     e = math.sqrt(sum((floor_norms[s] / n0) ** 2 for s, n0 in measured.items()))
     return e / math.sqrt(len(measured))
+
+
+def deviation_floor(runs: Sequence[Mapping[str, np.ndarray]]) -> dict[str, float]:
+    """Per key, the RMS of the non-repeatable part of a deviation (module docstring): the
+    root of the mean over pairs of `runs` (two or more runs of the same feedforward, each
+    its deviation from its own zero-delay reference, step by step) of the mean square of
+    (d^a - d^b) / sqrt(2), over the steps where both are finite; keys every run has."""
+    if len(runs) < 2:
+        raise ValueError("the floor of a deviation needs two or more runs")
+    keys = [k for k in runs[0] if all(k in r for r in runs)]
+    out = {}
+    for k in keys:
+        pairs = []
+        for a, b in combinations(runs, 2):
+            n = min(a[k].size, b[k].size)
+            d = np.asarray(a[k][:n], float) - np.asarray(b[k][:n], float)
+            d = d[np.isfinite(d)]
+            pairs.append(float(np.mean(d**2)) / 2.0 if d.size else 0.0)
+        out[k] = math.sqrt(float(np.mean(pairs)))
+    return out

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from idhil.runtime.campaign import floor
-from idhil.runtime.campaign.campaign import Campaign
+from idhil.runtime.campaign.campaign import Campaign, reference_differences
 from idhil.runtime.config import schema as config
 from idhil.runtime.links.predictor import Predictor
 from idhil.runtime.links.spec import LinkSpec
@@ -87,3 +87,47 @@ def test_on_ideal_rigs_the_floor_falls_towards_zero_as_the_campaign_converges():
     camp.run(6)
     floors = [s["floor_ratio"] for s in camp.summaries[1:]]
     assert floors[-1] < 0.2 * floors[0]
+
+
+def _runs(repeat: np.ndarray, sigma: float, count: int) -> list[dict[str, np.ndarray]]:
+    rng = np.random.default_rng(5)
+    return [{"P_batt": repeat + rng.normal(0.0, sigma, repeat.size)} for _ in range(count)]
+
+
+def test_the_floor_of_a_deviation_is_its_non_repeatable_part_whatever_repeats():
+    t = np.arange(20_000) * 0.01
+    small, large = (a * np.sin(2 * np.pi * 0.05 * t) for a in (10.0, 1e4))
+    for repeat in (small, large):
+        found = floor.deviation_floor(_runs(repeat, 30.0, 4))["P_batt"]
+        assert found == pytest.approx(30.0, rel=0.03)
+
+
+def test_runs_that_deviate_alike_have_no_deviation_floor():
+    d = {"P_batt": np.linspace(-5e3, 5e3, 1000), "v_kph": np.full(1000, 0.3)}
+    assert floor.deviation_floor([d, dict(d), dict(d)]) == {"P_batt": 0.0, "v_kph": 0.0}
+
+
+def test_the_deviation_floor_skips_steps_not_measured_and_keys_a_run_lacks():
+    a = {"P_batt": np.array([1.0, np.nan, 3.0]), "fuel_g": np.zeros(3)}
+    b = {"P_batt": np.array([2.0, 5.0, 3.0])}
+    assert floor.deviation_floor([a, b]) == {"P_batt": pytest.approx(math.sqrt(1 / 4))}
+    with pytest.raises(ValueError, match="two or more runs"):
+        floor.deviation_floor([a])
+
+
+def test_runs_that_differ_only_by_their_index_deviate_alike_on_ideal_rigs_at_a_fixed_delay():
+    """Three runs of one feedforward (none yet) and a constant delay without spikes: on
+    ideal rigs nothing differs between them, so their deviations have no floor; on the rigs
+    as they are each run's noise and variation are a floor of their own."""
+    found = {}
+    for ideal in (True, False):
+        cfg = config.with_overrides(config.default(), window=(20.0, 50.0), delay="const:70")
+        steady = replace(cfg.network["internet"], spike_probability=0.0)
+        cfg = replace(cfg, network={**cfg.network, "internet": steady})
+        camp = Campaign.in_memory(replace(cfg, rig=replace(cfg.rig, ideal=ideal)))
+        runs = [reference_differences(camp.run_lockstep(m)[0], camp.reference(m))
+                for m in (0, 1, 2)]
+        found[ideal] = floor.deviation_floor(runs)
+    assert all(v == 0.0 for v in found[True].values()), found[True]
+    assert found[False]["P_batt"] > 50.0  # W, of a deviation of some 600 W
+    assert found[False]["v_kph"] > 0.0 and found[False]["SOC_pct"] > 0.0
