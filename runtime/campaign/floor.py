@@ -23,7 +23,8 @@ The same reasoning bounds what any law can do to a deviation from the zero-delay
 feedforward deviate by d^m = r + n^m, r what the trajectory leaves that repeats, n^m what
 the run's own noise and variation make of the delay; the RMS of (d^a - d^b) / sqrt(2) over
 pairs of such runs is that of n, which no feedforward trajectory can cancel (it is added to
-what the loop does with the noise, not to the noise): `deviation_floor`.
+what the loop does with the noise, not to the noise; exactly so where the loop is linear
+about its trajectory, to first order where the PMS switches): `deviation_floor`.
 """
 
 from __future__ import annotations
