@@ -78,6 +78,7 @@ SCENARIOS = [
     scenario("  extrapolating predictor", predictor="extrapolate"),
     scenario("  forecast stride 2 steps (4 model steps)", forecast_stride_steps=2),
     scenario("  forecast holding the generator's power", generator_lag=0.0),
+    scenario("  battery command from the raw generator reading", command_filter=0.0),
     scenario("  sensor noise alone (no run-to-run variation)", rig={
         "soc0_variation": 0.0, "cell_temperature_variation_k": 0.0, "rc_v0_variation_v": 0.0,
         "engine_torque_variation": 0.0}),
@@ -104,6 +105,9 @@ def build(sc: dict[str, Any], seed: int | None = None) -> config.Config:
     if "generator_lag" in ch:
         cfg = replace(cfg, vehicle_site=replace(
             cfg.vehicle_site, forecast_generator_lag_s=ch.pop("generator_lag")))
+    if "command_filter" in ch:
+        cfg = replace(cfg, vehicle_site=replace(
+            cfg.vehicle_site, command_generator_filter_s=ch.pop("command_filter")))
     if ch.pop("ideal", False):
         cfg = replace(cfg, rig=replace(cfg.rig, ideal=True))
     cfg = replace(cfg, rig=replace(cfg.rig, **ch.pop("rig", {})))

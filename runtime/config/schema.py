@@ -118,12 +118,22 @@ class VehicleSiteConfig:
             horizon); 0: the reading as it is. Default: fitted on the rigs as they are (an
             8-step forecast of the measured P_gen errs least with 0.05 s: 377 W RMS against
             426 W unfiltered; bench/fidelity.py: battery power 89 -> 91 % down).
+        command_generator_filter_s: [s] the time constant of the first-order low-pass
+            through which the built-in vehicle's battery command reads the generator's
+            measured power (P_batt_des = P_dmd0 less that reading: the battery covers what
+            the generator does not, not the dyno's sensor noise); 0: the reading as it is.
+            Default: 15 ms, a corner of 10.6 Hz: above the coupled loop's band (the stiff
+            driver rings at 2.5-4 Hz) and well below the 50 Hz the step resolves, where
+            the reading's noise is white; it keeps 57 % of that noise's RMS
+            (bench/fidelity.py, seeds 1-3: the default's least improved signal 88.8 /
+            90.9 / 90.5 -> 91.9 / 92.4 / 91.5 % down; 30 ms cost the ringing loop more).
     """
 
     regen_fade_m_s: float = 1.5
     regen_max_w: float = 120e3
     forecast_generator_lag_s: float = 0.25
     forecast_generator_filter_s: float = 0.05
+    command_generator_filter_s: float = 0.015
     fmu: str = ""
     fmu_variables: dict[str, str] = field(default_factory=dict)
     fmu_direct_feedthrough: bool = True

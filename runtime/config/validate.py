@@ -155,7 +155,9 @@ def _physics(cfg: Config) -> None:
              ("engine_site.on_threshold_w", cfg.engine_site.on_threshold_w),
              ("vehicle_site.forecast_generator_lag_s", cfg.vehicle_site.forecast_generator_lag_s),
              ("vehicle_site.forecast_generator_filter_s",
-              cfg.vehicle_site.forecast_generator_filter_s)])
+              cfg.vehicle_site.forecast_generator_filter_s),
+             ("vehicle_site.command_generator_filter_s",
+              cfg.vehicle_site.command_generator_filter_s)])
     _need(0.0 < v.gear_efficiency <= 1.0, "vehicle.gear_efficiency", "must be in (0, 1]")
     _need(abs(v.grade_rad) < math.pi / 4, "vehicle.grade_rad", "must be within +-45 degrees")
     _need(0.0 < eng.eta_ind_peak < 1.0, "engine.eta_ind_peak", "must be in (0, 1)")

@@ -228,7 +228,7 @@ def build(cfg: Config, rigs: bool = False, run_index: int = 0) -> CaseStudy:
         vehicle = VehicleSite(
             v_ref, dt, cfg.vehicle, cfg.driver, cfg.motor, pms, vs.regen_fade_m_s,
             vs.regen_max_w, forecast, substeps, vs.forecast_generator_lag_s,
-            vs.forecast_generator_filter_s,
+            vs.forecast_generator_filter_s, vs.command_generator_filter_s,
         )
     cond = run_conditions.draw(cfg.rig, cfg.cell, cfg.battery.soc0, cfg.run.seed, run_index)
     engine, battery = _rig_sites(cfg, n, line, fuel, cond, rigs)

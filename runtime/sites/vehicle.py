@@ -37,6 +37,7 @@ class VehicleSiteState:
     heat_index: float
     gen_model: float = 0.0  # [W] P_eng_dmd through the generator's expected lag (`forecast`)
     gen_gap: float = 0.0  # [W] the generator's measured power less gen_model, low-passed
+    gen_read: float = 0.0  # [W] the generator's measured power as the battery's command reads it
 
 
 OUTPUTS = (
@@ -65,13 +66,16 @@ class VehicleSite:
         forecast_substeps: int = 2,
         generator_lag_s: float = 0.0,
         generator_filter_s: float = 0.0,
+        command_filter_s: float = 0.0,
     ) -> None:
         """`forecast_steps` H > 0: each step also forecasts P_batt_des H steps ahead
         (`forecast`), in `forecast_substeps` model steps, expecting the generator's power to
         follow its demand with a first-order lag of `generator_lag_s` (0: held as it is),
         from the generator's measured power low-passed with `generator_filter_s` where it
         differs from that lag model (0: the reading as it is); forecast_steps 0: the
-        forecast is the value now."""
+        forecast is the value now. `command_filter_s` > 0: the battery's command P_batt_des
+        reads the generator's measured power through a first-order low-pass of that time
+        constant (`step`); 0: the reading as it is."""
         self.v_ref = [float(x) for x in v_ref]
         self.steps = len(self.v_ref)
         self.dt = dt
@@ -87,6 +91,8 @@ class VehicleSite:
                              if generator_lag_s > 0 else 0.0)
         self._gap_step = (1.0 - math.exp(-dt / generator_filter_s)
                           if generator_filter_s > 0 else 1.0)
+        self._read_step = (1.0 - math.exp(-dt / command_filter_s)
+                           if command_filter_s > 0 else 1.0)
 
     def without_forecast(self) -> VehicleSite:
         """This site sending the value now as its forecast: for a zero-delay run, whose
@@ -144,7 +150,13 @@ class VehicleSite:
         pms_state, p_eng_dmd, mode = power_management.step(
             self.pms, s.pms, p_dmd0, soc, dt, self.lp_gain
         )
-        p_batt_des = p_dmd0 - p_gen
+        # The battery covers what the generator does not; it reads the generator's power
+        # through a low-pass, so that it does not chase the dyno's sensor noise: a reading's
+        # noise is not power on the bus to make up for, and a battery that chases it does so
+        # at once in the zero-delay run and a delay late over the Internet.
+        gen_read = (p_gen if self._read_step == 1.0
+                    else s.gen_read + self._read_step * (p_gen - s.gen_read))
+        p_batt_des = p_dmd0 - gen_read
         # The motor gets what the DC bus delivers now, not what was asked for.
         p_bus = p_gen + p_batt
         t_act = em.torque_for_power(motor, w, p_bus)
@@ -168,7 +180,9 @@ class VehicleSite:
             forecast = self.forecast(k, veh_state.speed_m_s, drv_state, alpha, p_gen_ahead)
         else:
             forecast = p_batt_des
-        return VehicleSiteState(veh_state, drv_state, pms_state, heat, gen_model, gen_gap), (
+        state = VehicleSiteState(veh_state, drv_state, pms_state, heat, gen_model, gen_gap,
+                                 gen_read)
+        return state, (
             p_eng_dmd, p_batt_des, v, u, t_act, p_bus, p_dmd0, float(mode), f_brake,
             s.heat_index, s.vehicle.distance_m, forecast,
         )  # fmt: skip

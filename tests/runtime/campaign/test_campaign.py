@@ -72,13 +72,15 @@ def test_on_rigs_as_they_are_learning_lowers_the_internet_signals_error_to_its_f
 
 # Reference deviations of run 0 of a 60-s campaign whose receivers hold the newest sample,
 # recorded with the code before the rigs were modelled as they are (commit 0bb84ed): ideal
-# rigs must give them bit for bit.
+# rigs, with the battery's command reading the generator's power as it is (as it did then),
+# must give them bit for bit.
 IDEAL_RUN0_REFERENCE_RMS = {"P_eng_dmd": 1701.2559709540362, "P_batt_des": 3328.5570817339017,
                             "P_gen": 943.7050794449137, "P_batt": 2691.76099932629}
 
 
 def test_ideal_rigs_run_exactly_as_the_models_did_before():
     cfg = ideal(config.with_overrides(config.default(), window=(20.0, 80.0)))
+    cfg = replace(cfg, vehicle_site=replace(cfg.vehicle_site, command_generator_filter_s=0.0))
     camp = Campaign.in_memory(replace(cfg, ilc=replace(cfg.ilc, predictor="none")))
     camp.run(1)
     rms0 = camp.summaries[0]["reference_rms"]

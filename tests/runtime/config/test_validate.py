@@ -65,6 +65,8 @@ BAD = [
      "vehicle_site.forecast_generator_lag_s: must be >= 0"),
     ({"vehicle_site": {"forecast_generator_filter_s": -0.01}},
      "vehicle_site.forecast_generator_filter_s: must be >= 0"),
+    ({"vehicle_site": {"command_generator_filter_s": -0.01}},
+     "vehicle_site.command_generator_filter_s: must be >= 0"),
     ({"ilc": {"forecast_error_horizon_ms": -1.0}},
      "ilc.forecast_error_horizon_ms: must be >= 0"),
 ]

@@ -60,7 +60,8 @@ def test_fmpy_simulates_the_test_fmu_as_the_built_in_step_function_runs(fmus, ca
                           output_interval=0.01, start_values=inputs)
     site = case.site("vehicle")
     site = type(site)([5.0] * 50, site.dt, site.veh, site.drv, site.motor, site.pms,
-                      site.regen_fade, site.regen_max)
+                      site.regen_fade, site.regen_max,
+                      command_filter_s=config.default().vehicle_site.command_generator_filter_s)
     state, rows = site.initial_state(), []
     for k in range(50):
         state, out = site.step(state, k, (20e3, 30e3, 0.6))
