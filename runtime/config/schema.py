@@ -124,9 +124,12 @@ class VehicleSiteConfig:
             the generator does not, not the dyno's sensor noise); 0: the reading as it is.
             Default: 15 ms, a corner of 10.6 Hz: above the coupled loop's band (the stiff
             driver rings at 2.5-4 Hz) and well below the 50 Hz the step resolves, where
-            the reading's noise is white; it keeps 57 % of that noise's RMS
-            (bench/fidelity.py, seeds 1-3: the default's least improved signal 88.8 /
-            90.9 / 90.5 -> 91.9 / 92.4 / 91.5 % down; 30 ms cost the ringing loop more).
+            the reading's noise is white; it keeps 57 % of that noise's RMS. Measured
+            (bench/fidelity.py, seed 1, against 0): P_batt_des's deviation from the
+            zero-delay run 90.9 -> 94.5 % down, battery power 0.27 -> 0.24 kW, ideal rigs
+            E/E0 0.00051 -> 0.00024 after 10; it costs the ringing loop's P_eng_dmd about
+            a point (8 runs of the last trajectory, seeds 1-3: 87.8 / 90.5 / 88.6 -> 87.0 /
+            89.2 / 88.1 % down), 30 ms about 1.3.
     """
 
     regen_fade_m_s: float = 1.5
