@@ -12,7 +12,8 @@ row says 15. Columns:
   and after the last iteration;
 - down: the smallest reduction, over the four coupling signals and vehicle speed, SOC and
   fuel, of the deviation after the last iteration against the uncompensated run (and, in
-  the JSON, against run 0);
+  the JSON, against run 0, and after 5 iterations against the uncompensated run:
+  down_after_5);
 - 2 s: the worst 2-s window of battery-power deviation of any run, against the same window
   of run 0 (> 1: some run was worse there than the first), over the windows in which run 0
   deviates by at least JUDGED_W (where run 0 is all but exact, e.g. at standstill, a ratio
@@ -191,6 +192,8 @@ def run_row(sc: dict[str, Any], seed: int | None = None, replays: int = REPLAYS
     down = {k: 1.0 - last["reference_rms"][k] / base[k] for k in DEVIATIONS if base[k] > 0}
     down_run0 = {k: 1.0 - last["reference_rms"][k] / s[0]["reference_rms"][k]
                  for k in DEVIATIONS if s[0]["reference_rms"][k] > 0}
+    down_5 = ({k: 1.0 - s[5]["reference_rms"][k] / base[k] for k in down}
+              if len(s) > 5 else {})
     first = per_run[0]
     judged = first >= JUDGED_W
     worst_window = max(float(np.max(w[judged] / first[judged])) for w in per_run[1:])
@@ -209,7 +212,7 @@ def run_row(sc: dict[str, Any], seed: int | None = None, replays: int = REPLAYS
         "P_batt_kw": {"uncompensated": base["P_batt"] / 1e3,
                       "run0": s[0]["reference_rms"]["P_batt"] / 1e3,
                       "last": last["reference_rms"]["P_batt"] / 1e3},
-        "down": down, "down_vs_run0": down_run0,
+        "down": down, "down_vs_run0": down_run0, "down_after_5": down_5,
         "floor_down": floor_down, "replays_down": replays_down,
         "replays_2s_scatter": scatter,
         "worst_2s_window": worst_window,
