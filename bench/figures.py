@@ -1,0 +1,34 @@
+"""Where a bench script puts the figures that docs/ shows, so that none is typed by hand.
+
+A bench script `bench/NAME.py` defines `markdown(data: dict) -> str` (its table, made from
+what it measured and nothing else) and, when it has measured, calls
+`publish("NAME", data, markdown)`. That writes two files side by side:
+
+    docs/figures/NAME.json   what was measured, with "bench": "NAME" added
+    docs/figures/NAME.md     markdown(data): the table docs/ includes
+
+A variant of a run (another seed, a selection of rows) passes `name="NAME-variant"`; the
+"bench" key still names the script. `tests/test_figures.py` rebuilds every committed table
+from its JSON with its script's `markdown` and fails when the two differ.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+FIGURES = Path(__file__).resolve().parents[1] / "docs" / "figures"
+
+
+def publish(bench: str, data: dict[str, Any], markdown: Callable[[dict[str, Any]], str],
+            name: str | None = None) -> Path:
+    """Write docs/figures/<name or bench>.json and .md; returns the .md's path."""
+    FIGURES.mkdir(parents=True, exist_ok=True)
+    stem = name or bench
+    data = {"bench": bench, **data}
+    (FIGURES / f"{stem}.json").write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
+    md = FIGURES / f"{stem}.md"
+    md.write_text(markdown(data).rstrip("\n") + "\n", encoding="utf-8")
+    return md
