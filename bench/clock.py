@@ -17,6 +17,8 @@ last line measures how often the machine itself keeps a process off the CPU; no 
 better than that.
 
     python bench/clock.py [--json] [--seconds S]
+
+Publishes docs/figures/clock.json and .md (bench/figures.py).
 """
 
 from __future__ import annotations
@@ -27,6 +29,8 @@ import json
 import math
 import sys
 import time
+
+from figures import conditions, conditions_line, publish
 
 from idhil.runtime.clocks.wall_clock import ClockConfig, FixedStepClock
 
@@ -146,6 +150,25 @@ async def bench(seconds: float) -> dict:
     }
 
 
+def markdown(data: dict) -> str:
+    """The table docs/benchmarks.md shows: lateness and CPU of each loop at each rate."""
+    lines = ["| rate | loop | timer | lateness p50 us | p99 us | max us | >= dt late | "
+             "thread CPU | clock's own CPU |", "|---|---|---|---|---|---|---|---|---|"]
+    for rate, loops in data["rates"].items():
+        for name, r in loops.items():
+            own = f"{r['cpu_fraction']:.1%}" if "cpu_fraction" in r else ""
+            lines.append(f"| {rate} | {name} | {r.get('timer', 'sleep')} | {r['p50_us']:.1f} | "
+                         f"{r['p99_us']:.1f} | {r['max_us']:.1f} | {r['late_by_dt_or_more']} | "
+                         f"{r['thread_cpu_fraction']:.1%} | {own} |")
+    ms = data["machine_stalls"]
+    lines += ["", f"{data['seconds_per_case']:g} s per case. The machine itself: a "
+              f"{ms['seconds']:g} s busy loop was kept off the CPU {ms['busy_gaps_over_100us']} "
+              f"times for more than 100 us ({ms['busy_gaps_over_1ms']} for more than 1 ms, "
+              f"longest {ms['busy_max_gap_us']:.0f} us); `time.sleep(8 ms)` overshot by "
+              f"{ms['sleep_overshoot_p99_us']:.0f} us at p99. " + conditions_line(data)]
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true")
@@ -171,6 +194,7 @@ def main() -> None:
           f"max {ms['sleep_overshoot_max_us']:.0f} us", file=out)
     if args.json:
         print(json.dumps(result))
+    publish("clock", {**result, "conditions": conditions()}, markdown)
 
 
 if __name__ == "__main__":

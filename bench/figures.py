@@ -14,7 +14,10 @@ from its JSON with its script's `markdown` and fails when the two differ.
 
 from __future__ import annotations
 
+import datetime
 import json
+import os
+import platform
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -32,3 +35,24 @@ def publish(bench: str, data: dict[str, Any], markdown: Callable[[dict[str, Any]
     md = FIGURES / f"{stem}.md"
     md.write_text(markdown(data).rstrip("\n") + "\n", encoding="utf-8")
     return md
+
+
+def conditions() -> dict[str, Any]:
+    """What a figure holds under: the machine's cores and load, the Python, the date (UTC).
+
+    A bench adds this to its data as "conditions", and its table says it: a timing measured
+    on a loaded two-core machine is not one measured on a quiet workstation.
+    """
+    load1, load5, _ = os.getloadavg()
+    return {"date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d"),
+            "cpus": os.cpu_count(), "load_1m": round(load1, 2), "load_5m": round(load5, 2),
+            "python": platform.python_version(), "machine": platform.machine()}
+
+
+def conditions_line(data: dict[str, Any]) -> str:
+    """One line of markdown naming the conditions a table's figures were measured under."""
+    c = data.get("conditions") or {}
+    if not c:
+        return ""
+    return (f"*Measured {c['date']} on {c['cpus']} cores ({c['machine']}, Python {c['python']}), "
+            f"load average {c['load_1m']:g} (1 min) / {c['load_5m']:g} (5 min).*")

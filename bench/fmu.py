@@ -9,7 +9,7 @@ Without --fmu it builds the test FMUs (tests/runtime/sites/fmus: the built-in ve
 step function behind FMI 2.0 via pythonfmu and FMI 3.0 via pythonfmu3), so the difference
 from the built-in row is what the FMI interface costs: ctypes calls into the FMU and the
 FMU's calls back into Python. A compiled FMU (Simulink, Modelica) pays the first part only.
-Writes bench/results/fmu.json.
+Publishes docs/figures/fmu.json and .md (bench/figures.py).
 
     python bench/fmu.py [--fmu PATH [--variables TOML-TABLE]] [--repeat N]
 """
@@ -24,6 +24,7 @@ import tomllib
 from dataclasses import replace
 from pathlib import Path
 
+from figures import conditions, conditions_line, publish
 from lockstep import best_of  # bench/lockstep.py, beside this file
 
 from idhil.runtime.clocks import lockstep
@@ -69,6 +70,20 @@ def test_fmus() -> dict[str, Path]:
             "FMU, FMI 3.0 (pythonfmu3)": shop["vehicle3"]}
 
 
+def markdown(data: dict) -> str:
+    """The table docs/benchmarks.md shows: the built-in vehicle against each FMU."""
+    lines = ["| vehicle | run, real-time factor | us/step | vehicle site us/step | "
+             "zero-delay reference, real-time factor | us/step |", "|---|---|---|---|---|---|"]
+    for label, r in data["rows"].items():
+        lines.append(f"| {label} | {r['realtime_factor']:.0f}x | {r['us_per_step']:.1f} | "
+                     f"{r['vehicle_us_per_step']:.1f} | {r['reference_realtime_factor']:.0f}x | "
+                     f"{r['reference_us_per_step']:.1f} |")
+    first = next(iter(data["rows"].values()))
+    lines += ["", f"One run of the shipped cycle ({first['steps']} steps), best of "
+              f"{data['repeat']}. " + conditions_line(data)]
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--fmu", help="an FMU of your own instead of the test FMUs")
@@ -95,9 +110,11 @@ def main() -> None:
         print(f"  {label:<28} {r['realtime_factor']:7.0f}x {r['us_per_step']:8.1f} "
               f"{r['vehicle_us_per_step']:8.1f} {r['reference_realtime_factor']:9.0f}x "
               f"{r['reference_us_per_step']:8.1f}")
-    out = ROOT / "bench" / "results"
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "fmu.json").write_text(json.dumps({"rows": rows}, indent=1))
+    data = {"rows": rows, "repeat": args.repeat, "conditions": conditions()}
+    if args.fmu:  # an FMU of one's own is not the committed table's
+        print(json.dumps(data))
+    else:
+        publish("fmu", data, markdown)
 
 
 if __name__ == "__main__":

@@ -9,6 +9,8 @@ Optionally the echo process runs idhil's 100 Hz clock meanwhile (--with-clock), 
 event loop does.
 
     python bench/link.py [--json] [--count N] [--with-clock]
+
+Publishes docs/figures/link.json and .md (bench/figures.py).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import time
 
 import aiomqtt
 import numpy as np
+from figures import conditions, conditions_line, publish
 
 from idhil.runtime.broker.client import make_client
 from idhil.runtime.broker.mosquitto import Broker
@@ -84,6 +87,17 @@ async def measure(url: str, kind: str, count: int) -> np.ndarray:
     return np.array(rtts)
 
 
+def markdown(data: dict) -> str:
+    """The table docs/benchmarks.md shows: round trips of raw aiomqtt and idhil's link."""
+    lines = ["| path | round trip p50 us | p99 us | max us |", "|---|---|---|---|"]
+    for kind, r in data["detail"].items():
+        lines.append(f"| {kind} | {r['p50_us']:.0f} | {r['p99_us']:.0f} | {r['max_us']:.0f} |")
+    clock = " while the echo runs the 100 Hz clock" if data["with_clock"] else ""
+    lines += ["", f"{data['count']} messages each through one private mosquitto{clock}; "
+              f"idhil/raw at p99: {data['ratio_p99']:.2f}. " + conditions_line(data)]
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true")
@@ -117,6 +131,7 @@ def main() -> None:
     print(f"  idhil/raw p99: {result['ratio_p99']:.2f}", file=s)
     if args.json:
         print(json.dumps(result))
+    publish("link", {**result, "count": args.count, "conditions": conditions()}, markdown)
 
 
 if __name__ == "__main__":

@@ -16,6 +16,8 @@ the hand-over to the live view); "process cpu" the process's whole CPU time over
 client received.
 
     python bench/live.py [--json] [--seconds S]
+
+Publishes docs/figures/live.json and .md (bench/figures.py).
 """
 
 from __future__ import annotations
@@ -29,6 +31,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from figures import conditions, conditions_line, publish
 
 from idhil.runtime.clocks.wall_clock import ClockConfig, FixedStepClock
 from idhil.runtime.config import schema as config
@@ -109,6 +113,20 @@ async def bench(seconds: float) -> dict:
     return {"seconds_per_case": seconds, "cases": cases}
 
 
+def markdown(data: dict) -> str:
+    """The table docs/benchmarks.md shows: the recorder's cost per step in each case."""
+    lines = ["| case | record p50 us | p99 us | mean us | process CPU | clock lateness p99 us | "
+             "delivered |", "|---|---|---|---|---|---|---|"]
+    for name, r in data["cases"].items():
+        delivered = "" if r["delivered"] is None else str(r["delivered"])
+        lines.append(f"| {name} | {r['record_p50_us']:.1f} | {r['record_p99_us']:.1f} | "
+                     f"{r['record_mean_us']:.1f} | {r['process_cpu_fraction']:.1%} | "
+                     f"{r['lateness_p99_us']:.1f} | {delivered} |")
+    lines += ["", f"The vehicle site's recorder at 100 Hz, {data['seconds_per_case']:g} s per "
+              "case. " + conditions_line(data)]
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true")
@@ -126,6 +144,7 @@ def main() -> None:
               f"{r['lateness_p99_us']:9.1f} {delivered:>9}", file=out)
     if args.json:
         print(json.dumps(result))
+    publish("live", {**result, "conditions": conditions()}, markdown)
 
 
 if __name__ == "__main__":

@@ -9,6 +9,8 @@ they are with no predictor (the vehicle then makes no forecast: what the forecas
 Runs are made as a campaign makes them, with the receivers' predictors.
 
     python bench/lockstep.py [--json] [--repeat N]
+
+Publishes docs/figures/lockstep.json and .md (bench/figures.py).
 """
 
 from __future__ import annotations
@@ -18,6 +20,8 @@ import json
 import sys
 import time
 from dataclasses import replace
+
+from figures import conditions, conditions_line, publish
 
 from idhil.runtime.clocks import lockstep
 from idhil.runtime.config import schema as config
@@ -67,7 +71,33 @@ def measure(cfg: config.Config, repeat: int) -> dict:
     }
 
 
+LABELS = {"as_they_are": "rigs as they are (default)", "ideal": "ideal rigs",
+          "as_they_are_no_predictor": "rigs as they are, `ilc.predictor = \"none\"`"}
+
+
+def markdown(data: dict) -> str:
+    """The table docs/benchmarks.md shows: one row per case, best of `repeat` runs."""
+    rows = data["cases"]
+    sites = list(next(iter(rows.values()))["site_us_per_step"])
+    head = ("| case | real-time factor | us/step | "
+            + " | ".join(f"{s} us/step" for s in sites)
+            + " | runner us/step | zero-delay reference, real-time factor |")
+    lines = [head, "|" + "---|" * (5 + len(sites))]
+    for label, r in rows.items():
+        lines.append(
+            f"| {LABELS.get(label, label)} | {r['realtime_factor']:.0f}x | "
+            f"{r['us_per_step']:.1f} | "
+            + " | ".join(f"{r['site_us_per_step'][s]:.1f}" for s in sites)
+            + f" | {r['runner_us_per_step']:.1f} | {r['reference_realtime_factor']:.0f}x |")
+    first = next(iter(rows.values()))
+    lines += ["", f"One run of the shipped cycle ({first['steps']} steps, "
+              f"{first['simulated_s']:.0f} s simulated), best of {data['repeat']}. "
+              + conditions_line(data)]
+    return "\n".join(lines)
+
+
 def main() -> None:
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--repeat", type=int, default=5)
@@ -90,6 +120,8 @@ def main() -> None:
               f"{r['reference_realtime_factor']:7.0f}x real time", file=out)
     if args.json:
         print(json.dumps(results))
+    publish("lockstep", {"repeat": args.repeat, "conditions": conditions(), "cases": results},
+            markdown)
 
 
 if __name__ == "__main__":

@@ -6,6 +6,8 @@ network's release error), p99, jitter, loss, and the clock offset with its error
 true offset is 0: one clock).
 
     python bench/netcheck.py [--json] [--seconds S] [--repeat N]
+
+Publishes docs/figures/netcheck.json and .md (bench/figures.py).
 """
 
 from __future__ import annotations
@@ -17,6 +19,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from figures import conditions, conditions_line, publish
 
 from idhil.runtime.broker.mosquitto import Broker, free_port
 from idhil.runtime.config.names import SIGNALS
@@ -48,6 +52,22 @@ def pair(common: list[str], seconds: float, spec: str, loss: float, out: Path) -
             "release_late_p50_ms": probe["release"].get("release_late_p50_ms")}
 
 
+def markdown(data: dict) -> str:
+    """The table docs/benchmarks.md shows: measured against emulated, per plane and path."""
+    lines = ["| plane | emulated | loss | measured mean ms | emulated mean ms | difference ms | "
+             "p99 ms | std ms | lost / emulated | reordered | clock offset ms (bound) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in data["runs"]:
+        lines.append(f"| {r['plane']} | `{r['spec']}` | {r['loss_emulated']:.2f} | "
+                     f"{r['mean_ms']:.2f} | {r['emulated_mean_ms']:.2f} | {r['diff_ms']:+.2f} | "
+                     f"{r['p99_ms']:.2f} | {r['std_ms']:.2f} | {r['lost']} / "
+                     f"{r['emulated_lost']} | {r['reordered']} | {r['offset_ms']:+.3f} "
+                     f"(+-{r['offset_error_ms']:.3f}) |")
+    lines += ["", f"Two `idhil netcheck` processes on one machine, {data['seconds']:g} s at "
+              "100 Hz each run; the true clock offset is 0. " + conditions_line(data)]
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0)
@@ -75,9 +95,7 @@ def main() -> None:
               f"{r['std_ms']:5.2f} {r['lost']:4d}/{r['emulated_lost']:<4d} {r['reordered']:5d} "
               f"{r['offset_ms']:+7.3f}+-{r['offset_error_ms']:.3f}", file=out)
     result = {"seconds": args.seconds, "runs": rows}
-    results = Path(__file__).parent / "results"
-    results.mkdir(exist_ok=True)
-    (results / "netcheck.json").write_text(json.dumps(result, indent=1))
+    publish("netcheck", {**result, "conditions": conditions()}, markdown)
     if args.json:
         print(json.dumps(result))
 

@@ -8,8 +8,8 @@ the cycler stand-in in its own process (1 ms response time, as a device). pyvisa
 TCP_NODELAY off on a socket session, and refuses VI_ATTR_TCPIP_NODELAY there; so the write
 sits in the kernel until the stand-in's delayed ACK (about 40 ms on Linux) lets the query go.
 Rows: pyvisa-py as it comes, pyvisa-py with TCP_NODELAY set on its socket, and idhil's
-cycler driver (one line per step, Nagle off). Prints a table, writes
-bench/results/scpi_nodelay.json.
+cycler driver (one line per step, Nagle off). Prints a table, publishes
+docs/figures/scpi_nodelay.json and .md (bench/figures.py).
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import pyvisa
+from figures import conditions, conditions_line, publish
 
 from idhil.sim.standins.process import StandinProcess
 
@@ -84,6 +85,17 @@ def row(name: str, xs: list[float]) -> dict[str, Any]:
             "p50_ms": 1e3 * percentile(xs, 50), "p99_ms": 1e3 * percentile(xs, 99)}
 
 
+def markdown(data: dict) -> str:
+    """The table docs/benchmarks.md shows: a write + query step in each case."""
+    lines = ["| case | mean ms | p50 ms | p99 ms |", "|---|---|---|---|"]
+    for r in data["rows"]:
+        lines.append(f"| {r['case']} | {r['mean_ms']:.2f} | {r['p50_ms']:.2f} | "
+                     f"{r['p99_ms']:.2f} |")
+    lines += ["", f"{data['samples']} steps each against the cycler stand-in (1 ms response) "
+              "in its own process. " + conditions_line(data)]
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true")
@@ -106,9 +118,8 @@ def main() -> None:
     for r in rows:
         print(f"  {r['case']:52}{r['mean_ms']:9.2f}{r['p50_ms']:9.2f}{r['p99_ms']:9.2f}",
               file=out)
-    result = {"rows": rows}
-    (ROOT / "bench" / "results").mkdir(exist_ok=True)
-    (ROOT / "bench" / "results" / "scpi_nodelay.json").write_text(json.dumps(result, indent=1))
+    result = {"rows": rows, "samples": args.samples}
+    publish("scpi_nodelay", {**result, "conditions": conditions()}, markdown)
     if args.json:
         print(json.dumps(result))
 

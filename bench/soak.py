@@ -8,6 +8,8 @@ second), the clock's late steps and lateness, dropped and lost samples, aborted 
 whether any set point outside the limits reached a stand-in.
 
     python bench/soak.py [--json] [--seconds 600] [--window 300]
+
+Publishes docs/figures/soak.json and .md (bench/figures.py).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from figures import conditions, conditions_line, publish
 
 from idhil.runtime.broker.mosquitto import Broker
 from idhil.runtime.realtime.site_launcher import SiteLauncher
@@ -37,6 +40,21 @@ def rss_kb(pid: int) -> int:
     except OSError:
         pass
     return 0
+
+
+def markdown(data: dict) -> str:
+    """The table docs/benchmarks.md shows: each site process over the soak."""
+    lines = ["| site | memory growth MB | peak RSS MB | late steps | lateness p99 us | dropped | "
+             "lost |", "|---|---|---|---|---|---|---|"]
+    for site in sorted(data["late_steps"]):
+        lines.append(f"| {site} | {data['memory_growth_mb'].get(site, 0):+.1f} | "
+                     f"{data['memory_peak_mb'].get(site, 0):.0f} | {data['late_steps'][site]} | "
+                     f"{data['lateness_p99_us'][site]:.0f} | {data['dropped_samples'][site]} | "
+                     f"{data['lost_samples'][site]} |")
+    lines += ["", f"{data['runs']} runs of {data['seconds_run'] / data['runs']:g} s at 100 Hz "
+              f"({data['wall_s']:.0f} s wall); aborted runs {data['aborted_runs']}, set points "
+              f"outside limits {data['setpoints_outside_limits']}. " + conditions_line(data)]
+    return "\n".join(lines)
 
 
 def main() -> None:
@@ -124,6 +142,7 @@ def main() -> None:
           f"{out_of_limits}", file=s)
     if args.json:
         print(json.dumps(report))
+    publish("soak", {**report, "conditions": conditions()}, markdown)
 
 
 if __name__ == "__main__":

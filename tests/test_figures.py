@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import sys
 from pathlib import Path
 from types import ModuleType
 
@@ -16,6 +17,9 @@ FIGURES = ROOT / "docs" / "figures"
 
 def _bench(name: str) -> ModuleType:
     path = ROOT / "bench" / f"{name}.py"
+    # A bench imports bench/figures.py as `figures`, as it does when run as a script.
+    if str(path.parent) not in sys.path:
+        sys.path.insert(0, str(path.parent))
     assert path.is_file(), f"no bench script {path}"
     spec = importlib.util.spec_from_file_location(f"bench_{name}", path)
     assert spec is not None and spec.loader is not None
