@@ -17,7 +17,7 @@ class DriverParams:
 
     Attributes:
         kp_per_m_s: [1/(m/s)] proportional gain on the speed error. Default: tuned to stay
-            within the +-2 mph band of regulatory drive schedules (README "Models").
+            within the +-2 mph band of regulatory drive schedules (docs/models.md).
         ki_per_m: [1/m] integral gain on the integrated speed error. Default: the same
             tuning.
     """

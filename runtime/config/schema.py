@@ -110,26 +110,20 @@ class VehicleSiteConfig:
         forecast_generator_lag_s: [s] the first-order lag with which the built-in vehicle's
             forecast of P_batt_des (ilc.predictor = "forecast") expects the generator's
             power to follow the demand it sent; 0: the generator holds its power over the
-            horizon. Default: fitted to the engine rig's response (a 7-step forecast of
-            P_gen errs least with 0.2-0.3 s: 0.51 kW RMS against 0.75 kW held).
+            horizon. Default: 0.25 s, fitted to the engine rig's response; see
+            docs/decisions.md#forecast-generator.
         forecast_generator_filter_s: [s] the time constant of the first-order low-pass
             through which that forecast reads the generator's measured power where it
             differs from the lag model (the sensor noise of a reading does not last the
-            horizon); 0: the reading as it is. Default: fitted on the rigs as they are (an
-            8-step forecast of the measured P_gen errs least with 0.05 s: 377 W RMS against
-            426 W unfiltered; bench/fidelity.py: battery power 89 -> 91 % down).
+            horizon); 0: the reading as it is. Default: 0.05 s, where a forecast of the
+            measured P_gen over the default horizon errs least on the rigs as they are; see
+            docs/decisions.md#forecast-generator.
         command_generator_filter_s: [s] the time constant of the first-order low-pass
             through which the built-in vehicle's battery command reads the generator's
             measured power (P_batt_des = P_dmd0 less that reading: the battery covers what
             the generator does not, not the dyno's sensor noise); 0: the reading as it is.
-            Default: 15 ms, a corner of 10.6 Hz: above the coupled loop's band (the stiff
-            driver rings at 2.5-4 Hz) and well below the 50 Hz the step resolves, where
-            the reading's noise is white; it keeps 57 % of that noise's RMS. Measured
-            (bench/fidelity.py, seed 1, against 0): P_batt_des's deviation from the
-            zero-delay run 90.9 -> 94.5 % down, battery power 0.27 -> 0.24 kW, ideal rigs
-            E/E0 0.00051 -> 0.00024 after 10; it costs the ringing loop's P_eng_dmd about
-            a point (8 runs of the last trajectory, seeds 1-3: 87.8 / 90.5 / 88.6 -> 87.0 /
-            89.2 / 88.1 % down), 30 ms about 1.3.
+            Default: 15 ms (a corner of 10.6 Hz): above the coupled loop's 2.5-4 Hz band,
+            below the 50 Hz the step resolves; see docs/decisions.md#command-filter.
     """
 
     regen_fade_m_s: float = 1.5
@@ -226,10 +220,11 @@ class LawOverride:
 
 @dataclass(frozen=True)
 class IlcConfig:
-    """What is learned between runs, and how (README "The learning laws").
+    """What is learned between runs, and how (docs/method.md#the-learning-laws).
 
     Attributes:
-        signals: the coupling signals measured (eq. 2) and learned. Default: all four.
+        signals: the coupling signals whose error E sums (eq. 2) and that are learned.
+            Default: all four.
         law: learning law: p (eq. 18), pd (eq. 7), ql (eq. 6) or age (receiver adds the
             learned change of the sender's signal over the age of the sample it holds).
             Default: age, idhil's own law.
@@ -241,27 +236,26 @@ class IlcConfig:
             Default: no Q.
         residual_kp: [-] age law: P gain on the residual w. Default: off.
         sender_gain: [-] age law: how far c_hat moves toward the last run's sender instance
-            (gamma). Default: chosen from bench/fidelity.py's scenarios (README
-            "Benchmarks").
+            (gamma). Default: 0.8, which converges up to about 100 ms mean delay; see
+            docs/decisions.md#age-aware.
         adaptive_gain: age law: learn gamma per frequency from the runs (for long delays,
             where a fixed gamma overshoots). Default: off.
         first_gain: [-] age law: the share of its gain the first learning takes, before two
-            runs have shown how the loop answers a learned change. Default: 0.5, measured
-            on bench/fidelity.py's scenarios: the first learning of the ringing loop, 4x
-            and 500 ms delays no longer makes E worse than run 0's (README "Benchmarks").
+            runs have shown how the loop answers a learned change. Default: 0.5, so that the
+            first learning of a sensitive loop does not make E worse than run 0's; see
+            docs/decisions.md#first-gain.
         noise_aware: age law: per frequency, learn the share of the innovation that repeats
             from run to run, and average what does not (noise, run-to-run variation) over the
-            runs (ilc.noise_gain). Default: on, measured best on rigs as they are
-            (bench/fidelity.py).
+            runs (ilc.noise_gain). Default: on, for rigs as they are; see
+            docs/decisions.md#noise-aware.
         guard_margin: [-] E above best * (1 + margin) falls back to the best trajectory and
             cuts the gain. Default: our choice.
         guard_gain_factor: [-] what the guard multiplies the gain by. Default: halve it.
         guard_internet_margin: [-] the guard also falls back when E over the signals that
             cross an Internet link rises above its own best * (1 + margin); 0: off. Default:
-            0.2, above the run-to-run scatter of that E on the rigs as they are (up to +11 %
-            over its best in the default case study) and below its first rise where the
-            delayed loop rings (+27 % in the ringing loop, +30-48 % at 280-500 ms, while E
-            over all signals rose 0.7-7 %; bench/fidelity.py).
+            0.2, above the run-to-run scatter of that E on the rigs as they are and below its
+            first rise where the delayed loop rings; see
+            docs/decisions.md#guard-internet-margin.
         learn_from_degraded: learn from degraded runs too (missed steps, a lossy link).
             Default: no.
         override: per coupling signal, the ilc keys that differ for it
@@ -270,29 +264,27 @@ class IlcConfig:
             (runtime.links.predictor): forecast (move along the sender's own forecast riding
             along), extrapolate (the line through the two newest samples) or none (hold the
             newest). It works from the first run on, before anything is learned. Default:
-            forecast, measured best (bench/fidelity.py, README "Benchmarks").
+            forecast; see docs/decisions.md#predictor.
         predict_links: the coupling signals whose receivers predict. Default: the one that
             crosses the Internet.
         predictor_horizon_steps: [steps] how far ahead the sender forecasts; 0 for one step
             more than the mean one-way delay of the link's network. Default: 0.
         predictor_gain: [-] extrapolate: the share of the slope followed. Default: 0.75,
-            measured best on the first run (bench/fidelity.py).
+            the best first run; see docs/decisions.md#predictor.
         predictor_max_steps: [steps] a prediction never looks further ahead than this; 0 for
             twice the horizon (forecast) or 10 steps (extrapolate). Default: 0.
         forecast_stride_steps: [steps] the longest model step the sender's forecast takes:
             over a horizon of H steps it is made in ceil((H - 1) / stride) steps of the
-            sender's model (shorter: closer, dearer). Default: 4, measured
-            (bench/fidelity.py): at the 70 ms default (two model steps) as good as four
-            model steps on rigs as they are at half the cost, while a fixed count of two lets
-            the 280 and 500 ms rows fall apart.
+            sender's model (shorter: closer, dearer). Default: 4, two model steps at the
+            70 ms default, and a count that grows with longer delays; see
+            docs/decisions.md#forecast-stride.
         forecast_error_horizon_ms: [ms] age law with a forecast predictor: the forecast's
             rider learns the sender's innovation H steps on at its link's gain, and the
             forecast's own error (what it missed of that) at a share min(1, sqrt(this / H))
             of it, H the forecast horizon (runtime.campaign.learning); 0: the link's gain at
-            every horizon. Default: 110 ms, measured (bench/fidelity.py, seeds 1-3): the
-            70 ms rows learn as before, while the 280 and 500 ms rows no longer rise on run 2
-            (a forecast over a long horizon errs with the receiver's own error, which the
-            learning is removing).
+            every horizon. Default: 110 ms, so the 70 ms default learns at the full gain
+            while a forecast over a long horizon, which errs with the receiver's own error,
+            learns less of it; see docs/decisions.md#forecast-error-share.
     """
 
     signals: tuple[str, ...] = SIGNALS
@@ -348,7 +340,7 @@ class RealtimeConfig:
         start_delay_s: [s] margin between the arm command and the agreed start instant.
             Default: our choice.
         spin_s: [s] the clock sleeps on a timerfd, then spins at most this long before each
-            deadline. Default: our choice (bench/clock.py measures the clock with it).
+            deadline. Default: our choice.
         overrun: what an overdue step does: auto (= catchup: it runs late rather than not at
             all), skip (missed steps are counted, the run is degraded and not learned from)
             or stop (the run aborts above max_missed). Default: auto.
@@ -368,9 +360,8 @@ class RealtimeConfig:
             streaming what it records); a site not listed has none. Default: none.
         live_host: the address the live views listen on. Default: loopback.
         live_every: [steps] the live view carries every n-th step (the MCAP file all of
-            them). Default: 5, 20 Hz at 10 ms: enough to watch, and a watched live view
-            then adds 0-10 us (median) to the vehicle's step instead of 170-270 us
-            (bench/live.py).
+            them). Default: 5, 20 Hz at 10 ms: enough to watch, at a small share of a
+            watched view's cost to the step; see docs/decisions.md#live-every.
     """
 
     broker: str = ""
