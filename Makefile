@@ -12,11 +12,11 @@ ITER   ?= 15
 # afresh (some 4 s per worker of the fast layer). __pycache__ is git-ignored.
 unexport PYTHONDONTWRITEBYTECODE
 
-.PHONY: demo test test-fast test-hosts bench lint mosquitto faketime clean
+.PHONY: demo test test-fast test-hosts bench docs lint mosquitto faketime clean
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install -q --disable-pip-version-check -e '.[test,all]'
+	$(BIN)/python -m pip install -q --disable-pip-version-check -e '.[test,all,docs]'
 	@touch $(STAMP)
 
 mosquitto:
@@ -40,9 +40,9 @@ faketime:
 demo: $(STAMP)
 	$(BIN)/idhil demo --iterations $(ITER)
 
-# Everything: the fast layer, then the subprocess and real-time campaigns, the fault
-# matrix and the multi-host bed one at a time (they keep their own time on the wall clock).
-test: test-fast faketime
+# Everything: the fast layer, the docs site, then the subprocess and real-time campaigns, the
+# fault matrix and the multi-host bed one at a time (they keep their own time on the wall clock).
+test: test-fast faketime docs
 	$(BIN)/python -m pytest -q -m slow
 
 # The multi-host bed alone (root: network namespaces; part of `make test` too), ~3 min.
@@ -58,8 +58,12 @@ bench: $(STAMP) mosquitto
 	$(BIN)/python bench/lockstep.py
 	$(BIN)/python bench/fidelity.py
 
+# The documentation site into site/; --strict fails on any broken link, anchor or include.
+docs: $(STAMP)
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --quiet
+
 lint: $(STAMP)
 	$(BIN)/ruff check .
 
 clean:
-	rm -rf $(VENV) runs bench/results .pytest_cache .ruff_cache
+	rm -rf $(VENV) runs bench/results site .pytest_cache .ruff_cache

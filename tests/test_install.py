@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-SOURCES = ("pyproject.toml", "README.md", "bridges", "runtime", "sim", "ilc")
+SOURCES = ("pyproject.toml", "README.md", "LICENSE", "bridges", "runtime", "sim", "ilc")
 EXTRAS_ONLY = ("matplotlib", "asammdf", "pyarrow")
 
 
@@ -62,6 +62,18 @@ def test_without_the_extras_a_rig_site_has_version_check_and_config(bare_venv):
     out = idhil(bare_venv, "config", "default")
     assert out.returncode == 0 and out.stdout.startswith("# idhil configuration")
     assert tomllib.loads(out.stdout)["pms"]["p_th1_w"] == 16700.0
+
+
+@pytest.mark.slow
+def test_the_installed_distribution_says_its_license_and_carries_its_text(bare_venv, tmp_path):
+    py = str(bare_venv / "bin" / "python")
+    probe = subprocess.run(
+        [py, "-c", "from importlib.metadata import distribution as d; m = d('idhil'); "
+         "print(m.metadata['License-Expression']); "
+         "print(m.read_text('licenses/LICENSE').splitlines()[0].strip())"],
+        capture_output=True, text=True, timeout=60, cwd=tmp_path)  # not the work tree's egg-info
+    assert probe.returncode == 0, probe.stderr
+    assert probe.stdout.splitlines() == ["Apache-2.0", "Apache License"]
 
 
 @pytest.mark.slow

@@ -1,0 +1,42 @@
+site_name: idhil
+site_description: Internet-distributed hardware-in-the-loop runtime with iterative learning control of coupling fidelity
+docs_dir: docs
+site_dir: site
+strict: true
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - content.code.copy
+    - toc.follow
+nav:
+  - Home: index.md
+  - Operator guide: operator-guide.md
+  - Method: method.md
+  - FMU vehicles: fmu.md
+  - Exports: exports.md
+  - Models: models.md
+  - Configuration reference: configuration.md
+  - Architecture: architecture.md
+  - Benchmarks: benchmarks.md
+  - Decisions: decisions.md
+validation:
+  nav:
+    omitted_files: warn
+    not_found: warn
+  links:
+    not_found: warn
+    anchors: warn
+    unrecognized_links: warn
+markdown_extensions:
+  - tables
+  - admonition
+  - attr_list
+  - toc:
+      permalink: true
+  - pymdownx.superfences
+  - pymdownx.snippets:
+      base_path: [docs/figures]
+      check_paths: true
+exclude_docs: |
+  figures/
