@@ -3,7 +3,7 @@
 At 100 Hz and 1 kHz, in the same run and one after the other (never in parallel, so neither
 steals the other's core), with a trivial step body:
 
-- idhil: runtime.wall_clock.FixedStepClock with its default timer (timerfd where available);
+- idhil: runtime.clocks.wall_clock.FixedStepClock with its default timer (timerfd where available);
 - idhil-call_at: the same clock on asyncio's own timer (loop.call_at), for comparison;
 - asyncio: a deadline-based loop, ``await asyncio.sleep(deadline - now)`` for each absolute
   deadline, with no spin.

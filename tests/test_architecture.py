@@ -1,7 +1,7 @@
-"""The architecture of DESIGN.md, checked on the source: which package may import which, the
-layers inside runtime/ and bridges/, no import cycles (imports inside functions count), no
-private names reached across packages, and no module of runtime/ outside a folder but the
-command-line entry points."""
+"""The architecture of docs/architecture.md, checked on the source: which package may import
+which, the layers inside runtime/ and bridges/, no import cycles (imports inside functions
+count), no private names reached across packages, and no module of runtime/ outside a folder
+but the command-line entry points."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("bridges", "runtime", "sim", "ilc")
 
-# DESIGN.md: runtime may import the other three; sim may import bridges; ilc and bridges
+# docs/architecture.md: runtime may import the other three; sim may import bridges; ilc and bridges
 # import no other package of ours.
 ALLOWED = {
     "runtime": {"runtime", "bridges", "sim", "ilc"},

@@ -1,5 +1,5 @@
 """CAN messages from the DBC files shipped in `bridges/dbc/`, coded with cantools, with the
-end-to-end checks of `bridges.e2e` (id, DLC, CRC) on every decode.
+end-to-end checks of `bridges.codecs.e2e` (id, DLC, CRC) on every decode.
 
 Signal values are in the units the DBC states (rpm, N m, A, V, W); conversion to SI is the
 driver's business.

@@ -13,9 +13,9 @@ Reception runs on a python-can Notifier (its reader thread hands each frame to t
 loop), into a bounded queue; when the queue is full the oldest frame is dropped and counted.
 
 socketcand is the exception: `can://socketcand/...` is served by the asyncio client in
-`bridges.socketcand_client`, because python-can 4.6's socketcand bus spins at full CPU on a
-connection its server closed, and reads its greeting without a timeout. `?client=python-can`
-selects python-can's own socketcand bus instead.
+`bridges.transports.socketcand_client`, because python-can 4.6's socketcand bus spins at full
+CPU on a connection its server closed, and reads its greeting without a timeout.
+`?client=python-can` selects python-can's own socketcand bus instead.
 """
 
 from __future__ import annotations

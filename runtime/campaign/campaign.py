@@ -2,7 +2,7 @@
 
 Iteration m applies u^m at each receiving site (received + u), runs the case study, computes
 e^m (eq. 1) and E^m (eq. 2-3, weights from run 0), learns u^{m+1} with one decentralised
-learner per coupling signal, and persists everything (DESIGN.md "Records"):
+learner per coupling signal, and persists everything (docs/architecture.md#records):
 
     <out>/<name>/campaign.toml      the frozen config
     <out>/<name>/state.json         next iteration, E history, summaries (resumable)
@@ -504,7 +504,7 @@ def _sent(ln: LinkSpec, sender: np.ndarray, sites: dict[str, Any]) -> dict[str, 
 def reference_deviation(rec: RunRecord, ref: RunRecord) -> dict[str, float]:
     """RMS deviation of a run from its zero-delay reference: each coupling signal as sent
     [W], and what a test-cell engineer looks at: vehicle speed [kph], SOC [%] and the fuel
-    used so far [g] (README "Records")."""
+    used so far [g] (docs/method.md#what-a-campaign-does-and-keeps)."""
     return {k: _rms_finite(d) for k, d in reference_differences(rec, ref).items()}
 
 

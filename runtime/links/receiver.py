@@ -2,7 +2,7 @@
 
 Samples arrive in any order at any time. `offer` refuses what cannot be true, then keeps the
 newest by sequence number (zero-order hold) and counts an older one arriving late as
-reordered. What cannot be true (DESIGN.md, safety invariants):
+reordered. What cannot be true (docs/architecture.md#safety-invariants):
 
 - a step tag ahead of the receiver's own step by more than `max_ahead_steps` (clocks agree to
   a millisecond or two, so a sample from the far future is forged or corrupt), or negative;

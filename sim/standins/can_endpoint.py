@@ -1,6 +1,6 @@
 """What both stand-ins' CAN faces share: one command frame in, one feedback frame out for
 each, with the end-to-end counter checked on the way in and advanced on the way out
-(bridges/e2e.py). A restart of the counter after a silence longer than ``new_sequence_s``
+(bridges/codecs/e2e.py). A restart of the counter after a silence longer than ``new_sequence_s``
 is a new sequence, not an error: a driver that reconnects starts counting again."""
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 Every test runs against a real mosquitto started on the generated mosquitto.conf, over real
 TLS, with the generated certificates and [realtime] snippets. The certificate is the identity:
 its common name is the username the ACL applies and the client id. Clients that are meant
-to get in use the production client (`runtime.mqtt_client.make_client`, fed from the snippet
+to get in use the production client (`runtime.broker.client.make_client`, fed from the snippet
 through the config loader); clients meant to fail at the transport use paho directly, because
 aiomqtt 2.5 does not notice a connection dropped before CONNACK and would wait for its timeout.
 """
