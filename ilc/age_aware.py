@@ -19,14 +19,13 @@ trajectory estimate does not explain (e.g. receiver-side limits) and which a P l
 gamma < 1 averages measurement noise of the sender over runs, and damps the run-to-run
 iteration where the delayed loop is sensitive: the estimate's error eta = c_hat - c* obeys
 eta^{m+1} ~ (1 - gamma S_d) eta^m per frequency, with S_d the sensitivity of the loop as
-delayed by the network, so a strongly resonant loop needs a smaller gamma (measured on the
-case study: gamma = 0.8 converges up to ~100 ms mean delay, 120 ms needs 0.6). The residual
+delayed by the network, so a strongly resonant loop needs a smaller gamma (on the case study
+gamma = 0.8 converges up to ~100 ms mean delay: docs/decisions.md#age-aware). The residual
 learner (kr) is off by default: in the case study it only chases the non-repeatable part.
 
 The first learning takes `first_gain` of the gain: before two runs nothing shows how the
 delayed loop answers a learned change, and where it is sensitive (a ringing loop, delays of
-several hundred ms) the full step made run 1 worse than run 0 (measured: E 1.08, 1.12 and
-1.22 x run 0's for the ringing loop, 280 ms and 500 ms; with half of it 0.88, 0.87, 0.90).
+several hundred ms) the full step made run 1 worse than run 0 (docs/decisions.md#first-gain).
 
 On a rig that never repeats a run exactly, `noise_aware` learns per frequency only the share
 of the innovation that repeats (ilc.noise_gain): the loop's gain where the innovation is what

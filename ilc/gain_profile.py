@@ -13,9 +13,9 @@ and the gain that makes |1 - gamma S_d| smallest is gamma* = Re(S_d) / |S_d|^2. 
 takes a share `safety` of it, bounded to [gamma_min, gamma_max], only where the two runs
 are coherent and the innovation carries energy (elsewhere it keeps the gain it had), and is
 averaged over neighbouring frequencies (the estimate scatters from bin to bin; a minimum
-filter instead was measured to make the 120 ms case worse). It is applied as a zero-phase
-filter on the innovation over the whole run (learning is between runs: nothing need be
-causal).
+filter instead made the 120 ms case worse: docs/decisions.md#age-aware). It is applied as a
+zero-phase filter on the innovation over the whole run (learning is between runs: nothing
+need be causal).
 """
 
 from __future__ import annotations

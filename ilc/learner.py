@@ -9,15 +9,14 @@ fight the coupling: one signal's error may rise for a run while the others (and 
 The second public figure, E over the signals that cross an Internet link (the paper's Fig.
 11 metric), is watched the same way with its own best and a wider `internet_margin`: where
 the delayed loop rings, a learning step amplifies the ringing on the Internet signal first,
-while the LAN signals' noise keeps E over all of them almost where it was (measured: E +0.7 %,
-E over P_batt_des +27 %, and a run later +33 % and +100 %).
+while the LAN signals' noise keeps E over all of them almost where it was
+(docs/decisions.md#guard-internet-margin).
 While it is watched, a run whose E over the Internet signals is the best yet is learned from
 even if E over all signals rose: on the case study such a run is one in which the PMS moved
 an EV/hybrid switch back to the zero-delay run's step while the learned trajectories still
 expected it a step off, so the LAN signals' error rose at that step while every deviation
-from the zero-delay run fell (measured, ideal rigs, seed 3: E 0.099 -> 0.172, P_eng_dmd's
-deviation 74 -> 0.3 W); falling back from it kept the switch a step off for the rest of the
-campaign (E/E0 0.098 after 10; learned from, 0.0016).
+from the zero-delay run fell; falling back from it kept the switch a step off for the rest
+of the campaign (docs/decisions.md#best-internet-run).
 """
 
 from __future__ import annotations

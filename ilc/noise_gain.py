@@ -8,7 +8,7 @@ with x what repeats (what learning can cancel) and n^m what does not: sensor noi
 run's own start SOC and temperature, the engine's torque of the day. Learning all of the
 innovation nu = c^m - c_hat with the loop's gain gamma puts gamma n^m into c_hat, and the
 next run's correction carries it: on a link whose error is mostly noise the error grows by
-sqrt(1 + gamma^2) (measured: +28 % on the case study's LAN links with gamma 0.8).
+sqrt(1 + gamma^2) (docs/decisions.md#noise-aware).
 
 Per frequency (Welch spectra of `SEGMENT` samples, as ilc.gain_profile), with R the
 spectral density of n, P that of the noise c_hat itself still carries, and S_nu that of the
@@ -32,8 +32,7 @@ do, the bound falls from pair to pair as the learning progresses (on ideal rigs,
 zero, by the loop's contraction, some 25 x a run), and where a pair's bound falls far below
 the last pair's (more than its scatter can explain) the learning takes R as that much below
 the newest bound again: the fall is progress, noise does not shrink. Without it a noise-free
-loop is learned at a gain held down by its own progress (measured: E/E0 0.0018 after 10
-on the case study's ideal rigs, against 0.00016 learning without the noise-aware gain). A
+loop is learned at a gain held down by its own progress (docs/decisions.md#noise-aware). A
 spectrum estimated from a run scatters (about 1 / sqrt(segments x 5 bins) of it):
 where the innovation is noise, 1 - R / S_nu would then be positive in half the bins and let
 noise in by chance, so the Wiener term takes R larger by three times that scatter

@@ -155,7 +155,7 @@ def mosquitto_conf_text(layout: SecureLayout, bind: str) -> str:
         # The data plane bursts at 100 Hz per signal; the sim-only broker uses the same limit.
         "max_queued_messages 100000",
         # Nagle off towards clients: with it on, a sample waits for the ACK of the one
-        # before (measured: a third of the 70 ms link's samples held one step or more late).
+        # before and arrives a step late (docs/decisions.md#nagle).
         "set_tcp_nodelay true",
         f"listener {layout.port} {bind}",
         f"cafile {layout.broker_ca}",

@@ -8,9 +8,7 @@ point from (the sender's forecast beside P_batt_des), whose learned trajectory t
 correction needs (links.corrections). A rider learns only the sender's trajectory (no
 residual, no Q-filter), with its link's per-frequency gain (the campaign passes it along: the
 receiver predicts the signal's innovation from the forecast's, which holds only while the
-same share of each is learned; measured on bench/fidelity.py against a noise-aware gain of
-the rider's own: the least improved signal after 10 iterations 88.6 -> 91.2 % at 280 ms,
-83.0 -> 89.1 % at 500 ms, 85.6 -> 88.7 % in the ringing loop), is not part of E, and is
+same share of each is learned: docs/decisions.md#rider-gain), is not part of E, and is
 rolled back with its link's learner.
 
 The forecast's rider splits its innovation nu_f = f - f_hat in two (`forecast_target`): the
@@ -19,11 +17,7 @@ at the link's gain like the link itself, and the forecast's error nu_f(k) - nu(k
 learned at a share of it (`forecast_share`). The forecast assumes the receiver delivers at
 once what the sender asks; over a long horizon it errs with the receiver's own error, which
 the learning is removing run after run, so learning that error in full corrects the next
-run for an error it no longer has (measured on bench/fidelity.py, seeds 1-3: with the full
-gain, run 2 rose 3.3-6.8 % above the best at 280 ms and 8.7-9.8 % at 500 ms, and the ideal
-rigs at 280 ms ended at E/E0 0.195; at the shares the default gives there, 0.61 and 0.46,
-none rose, and the ideal rigs at 280 ms ended at 0.12; at 70 ms the full gain learns the
-ideal rigs ten times lower than 0.6 of it would, 0.0005 against 0.004).
+run for an error it no longer has (docs/decisions.md#forecast-error-share).
 """
 
 from __future__ import annotations

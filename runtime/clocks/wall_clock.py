@@ -7,11 +7,11 @@ Deadlines are absolute, so lateness never accumulates from step to step.
 
 Why a timerfd: asyncio's own timers wait in ``epoll_wait``, whose timeout is whole milliseconds
 (rounded up), and Python 3.11's selector turns some of them into one more millisecond
-(``ceil(8.97) * 1e-3`` is 0.009000000000000001 s, which epoll rounds to 10 ms). Measured on the
-project machine, ``asyncio.sleep(9 ms)`` overshoots by ~1.1 ms and any sleep under 1 ms by up to
-~1 ms. A Linux timerfd armed at the absolute wake instant and watched by the event loop wakes
-with hrtimer precision instead (~50-200 us here), so the spin stretch, and the CPU it burns, is
-a few hundred microseconds rather than two milliseconds, and a 1 kHz loop can still sleep.
+(``ceil(8.97) * 1e-3`` is 0.009000000000000001 s, which epoll rounds to 10 ms), so a sleep
+overshoots by up to a millisecond or more. A Linux timerfd armed at the absolute wake instant
+and watched by the event loop wakes with hrtimer precision instead, so the spin stretch, and
+the CPU it burns, is a few hundred microseconds rather than two milliseconds, and a 1 kHz loop
+can still sleep (docs/decisions.md#timerfd; bench/clock.py measures it).
 ``loop.call_at`` remains the portable fallback.
 
 Why the raw system call: a time faker preloaded into the process (libfaketime, which the

@@ -23,7 +23,7 @@ sender's learned trajectory, the same prediction applied to the learned trajecto
 
 Extrapolating amplifies what is not smooth (noise, steps) and rings with a loop that rings;
 a forecast from the sender's own model does not, and cuts both what a delay does on the first
-run and the ringing of a stiff loop (measured in bench/fidelity.py).
+run and the ringing of a stiff loop (docs/decisions.md#predictor).
 """
 
 from __future__ import annotations

@@ -9,9 +9,9 @@ bytes the recorder wrote into its MCAP file, on the same topics with the same sc
 The server is foxglove-sdk's (`pip install 'idhil[live]'`), on a context of its own rather
 than the SDK's global one. It speaks Foxglove's WebSocket protocol (subprotocol
 "foxglove.sdk.v1"); Foxglove opens it with "Open connection" -> Foxglove WebSocket ->
-ws://HOST:PORT. A message costs the step loop about 1 us while nobody watches and 20-35 us
-once a client subscribes (bench/live.py), hence `realtime.live_every`. Nothing the live view does
-can end a run: a failure to log is counted and logged once.
+ws://HOST:PORT. A message costs the step loop little while nobody watches and much more once
+a client subscribes (bench/live.py, docs/decisions.md#live-every), hence `realtime.live_every`.
+Nothing the live view does can end a run: a failure to log is counted and logged once.
 """
 
 from __future__ import annotations

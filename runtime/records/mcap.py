@@ -210,8 +210,8 @@ class McapRecorder:
     ) -> None:
         """Append one message; ``log_time_ns`` [ns] on the caller's time base,
         ``publish_time_ns`` [ns] defaults to it; ``live=False`` keeps it out of the live view
-        (a decimated step). Runs in the step loop: ~8-15 us here, most of it JSON encoding and
-        the mcap Writer's own per-message bookkeeping."""
+        (a decimated step). Runs in the step loop: most of its cost is JSON encoding and the
+        mcap Writer's own per-message bookkeeping (bench/live.py times it)."""
         if self._closed:
             raise ValueError(f"recorder for {self.path} is closed")
         text = self._encoder.encode(message)

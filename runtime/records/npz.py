@@ -1,10 +1,10 @@
 """Writing .npz archives atomically, stored without compression.
 
-Deflate gains little on simulated signals, whose low mantissa bits look random (measured
-when this was chosen: zlib level 1 shrank a run's archive by 4 % at 35 MB/s, slower than the
-simulation run it records), so the members are stored, as np.savez would; the size is kept
-down instead by recording site signals as float32 (`records.run_record`). The file is written
-beside its target and renamed, so a reader never sees half an archive.
+Deflate gains little on simulated signals, whose low mantissa bits look random, and costs
+more time than the simulation run it records (docs/decisions.md#npz-stored), so the members
+are stored, as np.savez would; the size is kept down instead by recording site signals as
+float32 (`records.run_record`). The file is written beside its target and renamed, so a
+reader never sees half an archive.
 """
 
 from __future__ import annotations
