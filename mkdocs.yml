@@ -40,3 +40,6 @@ markdown_extensions:
       check_paths: true
 exclude_docs: |
   figures/
+  hooks.py
+hooks:
+  - docs/hooks.py

@@ -101,7 +101,9 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--samples", type=int, default=200)
     args = ap.parse_args()
-    with StandinProcess("cycler", ("tcp://127.0.0.1:0",)) as cyc:
+    # A loaded machine starts the stand-in's Python slowly: wait for it longer than tests do.
+    cyc = StandinProcess("cycler", ("tcp://127.0.0.1:0",)).start(timeout_s=120)
+    try:
         url = cyc.address("tcp")
         host, port = url.removeprefix("tcp://").rsplit(":", 1)
         resource = f"TCPIP::{host}::{port}::SOCKET"
@@ -111,6 +113,8 @@ def main() -> None:
                     pyvisa_steps(resource, args.samples, nodelay=True)),
                 row("idhil cycler driver, one line per step",
                     driver_steps(url, args.samples))]
+    finally:
+        cyc.stop()
     out = sys.stderr if args.json else sys.stdout
     print(f"SCPI step against the cycler stand-in (1 ms response), {args.samples} each",
           file=out)

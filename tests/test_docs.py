@@ -1,12 +1,14 @@
 """The README stays a page for users, and what the docs say about the code is what the code
 does: README.md within 150 lines, the two commands first, every link into the repository
-pointing at a file that exists, and the architecture page's tables those of
+pointing at a file that exists, and the architecture page's rule tables made from
 tests/test_architecture.py."""
 
 from __future__ import annotations
 
+import importlib.util
 import re
 from pathlib import Path
+from types import ModuleType
 
 from tests.test_architecture import ALLOWED, LAYERS
 
@@ -47,23 +49,24 @@ def test_every_docs_page_the_readme_links_is_in_the_site_nav():
     assert not missing, f"pages the README links but mkdocs.yml's nav lacks: {missing}"
 
 
-def _names(items: list[str]) -> str:
-    return ", ".join(f"`{i}`" if i else "top level" for i in items)
+def _hooks() -> ModuleType:
+    spec = importlib.util.spec_from_file_location("docs_hooks", ROOT / "docs" / "hooks.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
-def test_the_architecture_page_states_the_package_rules_the_architecture_test_enforces():
+def test_the_architecture_page_gets_its_rule_tables_from_the_architecture_test():
+    hooks = _hooks()
     page = (ROOT / "docs" / "architecture.md").read_text(encoding="utf-8")
-    for pkg, allowed in sorted(ALLOWED.items()):
-        others = sorted(allowed - {pkg})
-        row = f"| `{pkg}` | {_names(others) if others else 'nothing of ours'} |"
-        assert row in page, f"docs/architecture.md should carry the row {row!r}"
-
-
-def test_the_architecture_page_states_the_layers_the_architecture_test_enforces():
-    page = (ROOT / "docs" / "architecture.md").read_text(encoding="utf-8")
+    assert all(marker in page for marker in hooks.MARKERS)
+    assert hooks.rules() == (ALLOWED, LAYERS)
+    built = hooks.render(page)
     for pkg, order in LAYERS.items():
-        row = f"| `{pkg}` | {_names(list(order))} |"
-        assert row in page, f"docs/architecture.md should carry the row {row!r}"
+        assert f"| `{pkg}` | " + ", ".join(f"`{f}`" if f else "top level" for f in order) in built
+    assert "| `ilc` | nothing of ours |" in built
+    assert "| `runtime` | `bridges`, `ilc`, `sim` |" in built
 
 
 def test_every_test_the_architecture_page_names_exists():
