@@ -22,7 +22,7 @@ nav:
   - Decisions: decisions.md
 validation:
   nav:
-    omitted_files: warn
+    omitted_files: info  # docs/figures/*.md are pages too (linkable), outside the nav
     not_found: warn
   links:
     not_found: warn
@@ -39,7 +39,6 @@ markdown_extensions:
       base_path: [docs/figures]
       check_paths: true
 exclude_docs: |
-  figures/
   hooks.py
 hooks:
   - docs/hooks.py

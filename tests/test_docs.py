@@ -76,3 +76,10 @@ def test_every_test_the_architecture_page_names_exists():
     for path, test in named:
         source = (ROOT / path).read_text(encoding="utf-8")
         assert f"def {test}(" in source, f"{path} has no {test}"
+
+
+def test_every_page_of_the_docs_is_in_the_site_nav():
+    nav = (ROOT / "mkdocs.yml").read_text(encoding="utf-8")
+    pages = sorted(p.name for p in (ROOT / "docs").glob("*.md"))
+    missing = [p for p in pages if f": {p}" not in nav]
+    assert not missing, f"add these pages to the nav of mkdocs.yml: {missing}"
