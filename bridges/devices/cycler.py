@@ -102,14 +102,24 @@ class Cycler:
         self.last_safe: SafeReport | None = None
         self.exchanges = 0
         self.watchdog_s: float | None = None  # as the device read it back
+        self.holds_remote = False  # this driver took remote control and has not given it back
 
     async def connect(self) -> None:
         await self.link.connect()
 
     async def close(self, safe: bool = True) -> None:
-        """Safe state first (unless told otherwise, or already faulted), then close."""
+        """Safe state first (unless told otherwise, or already faulted); then, if this
+        driver took remote control, hand it back (local mode, which releases the interface
+        lock); then close the link. A LAN instrument releases its lock when the client hangs
+        up, but a serial line or a CAN bus never hangs up: without the hand-back the next
+        client, on any interface, is refused (-203). Never raises for the hand-back."""
         if safe and self.fault is None:
-            await self.safe_state()
+            if self.holds_remote:
+                await self.local()
+            else:
+                await self.safe_state()
+        if self.holds_remote:
+            await self._hand_back()
         await self.link.close()
 
     async def __aenter__(self) -> Cycler:
@@ -143,6 +153,7 @@ class Cycler:
         timeout = self.config.supervisory_timeout_s
         try:
             await self.link.remote(True, timeout)
+            self.holds_remote = True
             want = self.config.watchdog_s
             if want is not None:
                 self.watchdog_s = await self.link.set_watchdog(want, timeout)
@@ -158,12 +169,27 @@ class Cycler:
     async def local(self) -> SafeReport:
         """Safe state, then hand control back to the front panel."""
         report = await self.safe_state()
-        try:
-            await self.link.remote(False, self.config.supervisory_timeout_s)
+        error = await self._hand_back()
+        if error is None:
             report.steps.append("local mode")
-        except BridgeError as exc:
-            report.errors.append(str(exc))
+        else:
+            report.errors.append(error)
         return report
+
+    async def _hand_back(self) -> str | None:
+        """Local mode (SYST:LOC; RemoteRequest 0 over CAN), bounded by twice the
+        supervisory timeout (the request, and asking why it was refused); returns what went
+        wrong, or None."""
+        timeout = self.config.supervisory_timeout_s
+        try:
+            async with asyncio.timeout(timeout * 2):
+                await self.link.remote(False, timeout)
+        except BridgeError as exc:
+            return str(exc)
+        except TimeoutError:
+            return f"{self.where}: local mode timed out"
+        self.holds_remote = False
+        return None
 
     async def output(self, on: bool) -> CyclerReading:
         cmd = CyclerCommand(self.command.mode, self.command.setpoint, on)

@@ -28,7 +28,13 @@ class CanCyclerLink:
         return None  # nor a watchdog command: the device's own timeout applies
 
     async def remote(self, on: bool, timeout_s: float) -> None:
-        self._remote = on  # carried by every command frame from now on
+        """Remote mode is carried by every command frame from now on; going local sends one
+        frame at once (set point zero, output off, RemoteRequest 0): the bus never hangs up,
+        so only that frame tells the device to give control back to its panel."""
+        self._remote = on
+        if not on:
+            await self.can.exchange({"CurrentSetpoint": 0.0, "PowerSetpoint": 0.0, "Mode": 0,
+                                     "OutputEnable": 0, "RemoteRequest": 0}, timeout_s)
 
     async def exchange(self, cmd: CyclerCommand, timeout_s: float) -> CyclerMeasurement:
         power = cmd.mode is CyclerMode.POWER

@@ -142,6 +142,7 @@ class Dyno:
         self.keepalives = 0
         self._keepalive: asyncio.Task[None] | None = None
         self._keepalive_error: BridgeError | None = None
+        self.holds_remote = False  # this driver took remote control and has not given it back
 
     # -- lifetime ----------------------------------------------------------------------
     async def connect(self) -> None:
@@ -149,9 +150,18 @@ class Dyno:
         await self.can.connect()
 
     async def close(self, safe: bool = True) -> None:
+        """Safe state first (unless told otherwise, or already faulted); then, if this
+        driver took remote control, hand the test bed back to manual (SMAN), as its panel
+        expects of a host that is done with it; then close both links. Never raises for the
+        hand-back."""
         if safe and self.fault is None:
             await self.safe_state()
         await self._stop_keepalive()
+        if self.holds_remote:
+            with contextlib.suppress(BridgeError, TimeoutError):
+                async with asyncio.timeout(2 * self.config.ak_timeout_s):
+                    await self._s("manual")
+                self.holds_remote = False
         await self.can.close()
         await self.ak.close()
 
@@ -194,6 +204,7 @@ class Dyno:
 
     async def _remote(self) -> None:
         await self._s("remote")
+        self.holds_remote = True
         want = self.config.ak_watchdog_s
         if want is None:
             return
@@ -235,6 +246,7 @@ class Dyno:
     async def manual(self) -> None:
         await self._stop_keepalive()
         await self._guarded(self._s, "manual")
+        self.holds_remote = False
 
     async def standby(self) -> None:
         await self._guarded(self._s, "standby")

@@ -176,3 +176,55 @@ def test_the_ak_watchdog_puts_a_test_bed_driven_over_ak_alone_in_standby(run):
             await watcher.close()
 
     run(main())
+
+
+@pytest.mark.parametrize("first", ["serial+pty://", "can+socketcand://127.0.0.1:0"])
+def test_a_cycler_driver_that_closes_gives_control_back_to_the_next_client(run, first):
+    """A serial line and a CAN bus never hang up: the driver's close goes local (SYST:LOC,
+    RemoteRequest 0), so a client on TCP then takes remote instead of getting -203."""
+    async def main():
+        async with await start_standin("cycler", [first, "tcp://127.0.0.1:0"], FAST) as s:
+            first_addr, tcp = s.addresses
+            cy = await powered(first_addr if "://" in first_addr else f"serial://{first_addr}")
+            assert cy.holds_remote and s.device.lock.owner is not None
+            await cy.close()
+            assert not cy.holds_remote and s.device.lock.owner is None
+            assert not s.device.remote and not s.device.output_on
+            assert cy.last_safe is not None and cy.last_safe.ok, cy.last_safe
+            assert cy.last_safe.steps[-1] == "local mode"
+            nxt = await powered(tcp)
+            assert s.device.remote and s.device.output_on
+            await nxt.close()
+
+    run(main())
+
+
+def test_a_cycler_driver_that_never_took_control_sends_nothing_on_close(run):
+    async def main():
+        async with await start_standin("cycler", ["serial+pty://"], FAST) as s:
+            url = f"serial://{s.address('stream')}"
+            site = await powered(url)
+            other = Cycler(CyclerConfig(url, timeout_s=0.5))
+            await other.connect()
+            assert await other.identify()
+            await other.close(safe=False)
+            assert s.device.remote and s.device.output_on  # the site still controls it
+            assert (await site.set_current(5.0)).current_a == pytest.approx(5.0)
+            await site.close()
+
+    run(main())
+
+
+def test_a_dyno_driver_that_closes_hands_the_test_bed_back_to_manual(run):
+    async def main():
+        async with await start_standin("dyno", DYNO, FAST) as s:
+            d = Dyno(DynoConfig(s.address("stream"), s.address("can")))
+            await d.connect()
+            await d.remote()
+            await d.start()
+            await d.step(900 * RPM, 10.0)
+            await d.close()
+            assert not d.holds_remote and not s.device.remote and s.device.lock.owner is None
+            assert d.last_safe is not None and d.last_safe.ok, d.last_safe
+
+    run(main())
