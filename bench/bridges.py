@@ -1,6 +1,6 @@
 """Bridges: set point-to-readback round trips over each transport, beside the raw transport.
 
-    python bench/bridges.py [--json] [--samples N] [--seconds S]
+    python bench/bridges.py [--json] [--samples N] [--seconds S] [--timeout-ms MS]
 
 Round trips (p50/p99), each next to the same transport's bare round trip in the same run:
   tcp             cycler driver, SCPI over TCP (set point + readback line)   | asyncio TCP echo
@@ -34,6 +34,7 @@ import time
 import tty
 from collections.abc import Awaitable, Callable
 from pathlib import Path
+from typing import TextIO
 
 import can
 
@@ -237,24 +238,24 @@ def raw_virtual_blocking(n: int) -> list[float]:
 
 
 # -- bridged round trips ----------------------------------------------------------------------
-async def armed_cycler(url: str) -> Cycler:
-    cy = Cycler(CyclerConfig(url, timeout_s=0.05))
+async def armed_cycler(url: str, timeout_s: float) -> Cycler:
+    cy = Cycler(CyclerConfig(url, timeout_s=timeout_s))
     await cy.connect()
     await cy.remote()
     await cy.output(True)
     return cy
 
 
-async def armed_dyno(ak_url: str, can_url: str) -> Dyno:
-    d = Dyno(DynoConfig(ak_url, can_url, can_timeout_s=0.05))
+async def armed_dyno(ak_url: str, can_url: str, timeout_s: float) -> Dyno:
+    d = Dyno(DynoConfig(ak_url, can_url, can_timeout_s=timeout_s))
     await d.connect()
     await d.remote()
     await d.start()
     return d
 
 
-async def cycler_rtts(url: str, n: int) -> list[float]:
-    cy = await armed_cycler(url)
+async def cycler_rtts(url: str, n: int, timeout_s: float) -> list[float]:
+    cy = await armed_cycler(url, timeout_s)
     try:
         k = 0
 
@@ -272,20 +273,20 @@ async def dyno_rtts(d: Dyno, n: int) -> list[float]:
     return await timed(n, lambda: d.step(900 * RPM, 200.0))
 
 
-async def can_virtual_rtts(n: int) -> list[float]:
+async def can_virtual_rtts(n: int, timeout_s: float) -> list[float]:
     opts = StandinOptions(stream_delay_s=0.0, can_delay_s=0.0,
                           dyno=DynoDeviceConfig(start_time_s=0.05))
     async with await start_standin("dyno", ["tcp://127.0.0.1:0", "can://virtual/bench-dyno"],
                                    opts) as s:
-        d = await armed_dyno(s.address("stream"), "can://virtual/bench-dyno")
+        d = await armed_dyno(s.address("stream"), "can://virtual/bench-dyno", timeout_s)
         try:
             return await dyno_rtts(d, n)
         finally:
             await d.close()
 
 
-async def socketcand_rtts(ak_url: str, can_url: str, n: int) -> list[float]:
-    d = await armed_dyno(ak_url, can_url)
+async def socketcand_rtts(ak_url: str, can_url: str, n: int, timeout_s: float) -> list[float]:
+    d = await armed_dyno(ak_url, can_url, timeout_s)
     try:
         return await dyno_rtts(d, n)
     finally:
@@ -310,9 +311,10 @@ async def timer_probe(seconds: float) -> dict:
     return {"late_steps": late, "max_lateness_us": worst * 1e6}
 
 
-async def sustained(cycler_url: str, ak_url: str, can_url: str, seconds: float) -> dict:
-    cy = await armed_cycler(cycler_url)
-    dy = await armed_dyno(ak_url, can_url)
+async def sustained(cycler_url: str, ak_url: str, can_url: str, seconds: float,
+                    timeout_s: float) -> dict:
+    cy = await armed_cycler(cycler_url, timeout_s)
+    dy = await armed_dyno(ak_url, can_url, timeout_s)
     probe = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--timer-probe",
                               str(seconds)], cwd=ROOT, stdout=subprocess.PIPE, text=True)
     durations: list[float] = []
@@ -347,7 +349,7 @@ async def sustained(cycler_url: str, ak_url: str, can_url: str, seconds: float) 
             await rearm(cy, dy)
     await cy.close()
     await dy.close()
-    out, _ = probe.communicate(timeout=seconds + 30)
+    out, _ = probe.communicate(timeout=seconds + 120)  # its start-up, on a loaded host
     return {"seconds": seconds, "rate_hz": 1 / STEP_S, "exchanges": steps, "missed": missed,
             "machine_probe": json.loads(out),
             "errors": errors, "rearmed": rearmed,
@@ -371,54 +373,15 @@ async def rearm(cy: Cycler, dy: Dyno) -> None:
 
 
 # -- main -------------------------------------------------------------------------------------
-async def measure(samples: int, seconds: float) -> dict:
-    echo, echo_lines = spawn([str(Path(__file__).resolve()), "--echo-server"])
-    raw = {name: url for name, url in echo_lines}
-    cyc, (cyc_tcp, cyc_pty) = standin("cycler", ["tcp://127.0.0.1:0", "serial+pty://"])
-    dyn, (dyn_tcp, dyn_can) = standin("dyno", ["tcp://127.0.0.1:0",
-                                               "can+socketcand://127.0.0.1:0"])
-    try:
-        result = {
-            "tcp": summary(await cycler_rtts(cyc_tcp, samples),
-                           await raw_stream(raw["tcp"], samples)),
-            "serial": summary(await cycler_rtts(f"serial://{cyc_pty}", samples),
-                              await raw_stream(raw["serial"], samples)),
-            "can_virtual": summary(await can_virtual_rtts(samples), await raw_virtual(samples),
-                                   raw_blocking=raw_virtual_blocking(samples)),
-            "can_socketcand": summary(await socketcand_rtts(dyn_tcp, dyn_can, samples),
-                                      await raw_socketcand(raw["socketcand"], samples)),
-        }
-        result["sustained"] = await sustained(cyc_tcp, dyn_tcp, dyn_can, seconds)
-    finally:
-        for p in (echo, cyc, dyn):
-            stop(p)
-    return result
+def print_row(name: str, r: dict[str, float], out: TextIO) -> None:
+    """One transport's row, printed as soon as it is measured (a later leg that fails must
+    not lose it)."""
+    print(f"  {name:<15}{r['p50_us']:8.0f}{r['p99_us']:8.0f}{r['max_us']:9.0f}"
+          f"{r['raw_p50_us']:9.0f}{r['raw_p99_us']:9.0f}{r['p99_over_raw']:9.2f}",
+          file=out, flush=True)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--json", action="store_true")
-    ap.add_argument("--samples", type=int, default=2000, help="round trips per transport")
-    ap.add_argument("--seconds", type=float, default=600.0, help="sustained 100 Hz duration")
-    ap.add_argument("--echo-server", action="store_true", help=argparse.SUPPRESS)
-    ap.add_argument("--timer-probe", type=float, help=argparse.SUPPRESS)
-    args = ap.parse_args()
-    if args.echo_server:
-        asyncio.run(echo_servers())
-        return
-    if args.timer_probe is not None:
-        print(json.dumps(asyncio.run(timer_probe(args.timer_probe))))
-        return
-    result = asyncio.run(measure(args.samples, args.seconds))
-    out = sys.stderr if args.json else sys.stdout
-    print(f"bridges: set point-to-readback round trips, {args.samples} each (us)", file=out)
-    print(f"  {'link':<15}{'p50':>8}{'p99':>8}{'max':>9}{'raw p50':>9}{'raw p99':>9}"
-          f"{'p99/raw':>9}", file=out)
-    for name in ("tcp", "serial", "can_virtual", "can_socketcand"):
-        r = result[name]
-        print(f"  {name:<15}{r['p50_us']:8.0f}{r['p99_us']:8.0f}{r['max_us']:9.0f}"
-              f"{r['raw_p50_us']:9.0f}{r['raw_p99_us']:9.0f}{r['p99_over_raw']:9.2f}", file=out)
-    s = result["sustained"]
+def print_sustained(s: dict, out: TextIO) -> None:
     print(f"  sustained {s['rate_hz']:.0f} Hz for {s['seconds']:g} s (cycler TCP + dyno "
           f"socketcand): {s['exchanges']} steps, {s['missed']} missed, {s['errors']} errors, "
           f"step p50 {s['p50_us']:.0f} us, p99 {s['p99_us']:.0f} us, max {s['max_us']:.0f} us, "
@@ -428,6 +391,73 @@ def main() -> None:
           f"late by more than a step, max lateness {m['max_lateness_us']:.0f} us", file=out)
     for e in s["first_errors"]:
         print(f"    error: {e}", file=out)
+    out.flush()
+
+
+async def measure(samples: int, seconds: float, timeout_s: float, out: TextIO) -> dict:
+    echo, echo_lines = spawn([str(Path(__file__).resolve()), "--echo-server"])
+    raw = {name: url for name, url in echo_lines}
+    cyc, (cyc_tcp, cyc_pty) = standin("cycler", ["tcp://127.0.0.1:0", "serial+pty://"])
+    dyn, (dyn_tcp, dyn_can) = standin("dyno", ["tcp://127.0.0.1:0",
+                                               "can+socketcand://127.0.0.1:0"])
+    print(f"bridges: set point-to-readback round trips, {samples} each (us)", file=out)
+    print(f"  {'link':<15}{'p50':>8}{'p99':>8}{'max':>9}{'raw p50':>9}{'raw p99':>9}"
+          f"{'p99/raw':>9}", file=out, flush=True)
+    legs: list[tuple[str, Callable[[], Awaitable[dict[str, float]]]]] = [
+        ("tcp", lambda: legs_summary(lambda: cycler_rtts(cyc_tcp, samples, timeout_s),
+                                     lambda: raw_stream(raw["tcp"], samples))),
+        ("serial", lambda: legs_summary(
+            lambda: cycler_rtts(f"serial://{cyc_pty}", samples, timeout_s),
+            lambda: raw_stream(raw["serial"], samples))),
+        ("can_virtual", lambda: can_virtual_leg(samples, timeout_s)),
+        ("can_socketcand", lambda: legs_summary(
+            lambda: socketcand_rtts(dyn_tcp, dyn_can, samples, timeout_s),
+            lambda: raw_socketcand(raw["socketcand"], samples))),
+    ]
+    result: dict = {}
+    try:
+        for name, leg in legs:
+            result[name] = await leg()
+            print_row(name, result[name], out)
+        result["sustained"] = await sustained(cyc_tcp, dyn_tcp, dyn_can, seconds, timeout_s)
+        print_sustained(result["sustained"], out)
+    finally:
+        for p in (echo, cyc, dyn):
+            stop(p)
+    return result
+
+
+async def legs_summary(bridged: Callable[[], Awaitable[list[float]]],
+                       raw: Callable[[], Awaitable[list[float]]]) -> dict[str, float]:
+    """Bridged first, then raw, one after the other (never side by side)."""
+    rtts = await bridged()
+    return summary(rtts, await raw())
+
+
+async def can_virtual_leg(samples: int, timeout_s: float) -> dict[str, float]:
+    rtts = await can_virtual_rtts(samples, timeout_s)
+    raw = await raw_virtual(samples)
+    return summary(rtts, raw, raw_blocking=raw_virtual_blocking(samples))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--samples", type=int, default=2000, help="round trips per transport")
+    ap.add_argument("--seconds", type=float, default=600.0, help="sustained 100 Hz duration")
+    ap.add_argument("--timeout-ms", type=float, default=50.0,
+                    help="a driver exchange not answered within this is an error")
+    ap.add_argument("--echo-server", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--timer-probe", type=float, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.echo_server:
+        asyncio.run(echo_servers())
+        return
+    if args.timer_probe is not None:
+        print(json.dumps(asyncio.run(timer_probe(args.timer_probe))))
+        return
+    result = asyncio.run(measure(args.samples, args.seconds, args.timeout_ms / 1e3,
+                                 sys.stderr if args.json else sys.stdout))
     if args.json:
         print(json.dumps(result))
 

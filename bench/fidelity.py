@@ -33,7 +33,7 @@ row says 15. Columns:
 Also the wall time of a 15-iteration `idhil demo`.
 
     python bench/fidelity.py [--json] [--markdown] [--quick] [--only TEXT] [--seed N]
-                             [--replays N]
+                             [--replays N] [--iterations N]
 
 (--markdown: the README's table; `--markdown --from bench/results/fidelity.json` prints it
 from a run already made. --only: the rows whose name contains TEXT; --seed: every row with
@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -269,6 +270,8 @@ def main() -> None:
                     help="the rows whose name contains TEXT only (no demo timing); repeatable")
     ap.add_argument("--seed", type=int,
                     help="run.seed of every row (default: the config's, 1)")
+    ap.add_argument("--iterations", type=int,
+                    help="every row's iterations (at least 5; default: the row's, 10 or 15)")
     ap.add_argument("--replays", type=int, default=REPLAYS,
                     help=f"runs of the last feedforward for the floors (default {REPLAYS}; "
                          "0: none)")
@@ -281,6 +284,10 @@ def main() -> None:
         rows_in = [r for r in rows_in if any(t in r["name"] for t in args.only)]
         if not rows_in:
             sys.exit(f"fidelity: no row's name contains any of {args.only}")
+    if args.iterations is not None:
+        if args.iterations < 5:
+            sys.exit("fidelity: --iterations must be at least 5 (the table reports E/E0 @5)")
+        rows_in = [{**r, "iterations": args.iterations} for r in rows_in]
     t0 = time.perf_counter()
     with Pool(2) as pool:
         row = partial(run_row, seed=args.seed, replays=args.replays)
@@ -313,12 +320,13 @@ def main() -> None:
     result = {"rows": rows, "demo_wall_s": demo, "seed": args.seed}
     if args.json:
         print(json.dumps(result))
-    Path("bench/results").mkdir(exist_ok=True)
+    results = Path(os.environ.get("IDHIL_BENCH_RESULTS") or "bench/results")
+    results.mkdir(parents=True, exist_ok=True)
     # A seed's or a selection's rows do not replace the table's (the README reads that).
-    tags = ([f"seed{args.seed}"] if args.seed is not None else []) + (["rows"] if args.only
-                                                                      else [])
+    tags = (([f"seed{args.seed}"] if args.seed is not None else [])
+            + (["rows"] if args.only or args.iterations is not None else []))
     name = "-".join(["fidelity", *tags]) + ".json"
-    Path("bench/results", name).write_text(json.dumps(result, indent=1))
+    (results / name).write_text(json.dumps(result, indent=1))
 
 
 if __name__ == "__main__":

@@ -15,20 +15,25 @@ from its JSON with its script's `markdown` and fails when the two differ.
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 FIGURES = Path(__file__).resolve().parents[1] / "docs" / "figures"
+# tests/test_benches.py runs every script with small parameters: their figures go elsewhere.
+FIGURES_ENV = "IDHIL_FIGURES_DIR"
 
 
 def publish(bench: str, data: dict[str, Any], markdown: Callable[[dict[str, Any]], str],
             name: str | None = None) -> Path:
-    """Write docs/figures/<name or bench>.json and .md; returns the .md's path."""
-    FIGURES.mkdir(parents=True, exist_ok=True)
+    """Write docs/figures/<name or bench>.json and .md (or into $IDHIL_FIGURES_DIR);
+    returns the .md's path."""
+    figures = Path(os.environ.get(FIGURES_ENV) or FIGURES)
+    figures.mkdir(parents=True, exist_ok=True)
     stem = name or bench
     data = {"bench": bench, **data}
-    (FIGURES / f"{stem}.json").write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
-    md = FIGURES / f"{stem}.md"
+    (figures / f"{stem}.json").write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
+    md = figures / f"{stem}.md"
     md.write_text(markdown(data).rstrip("\n") + "\n", encoding="utf-8")
     return md

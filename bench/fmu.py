@@ -11,13 +11,14 @@ from the built-in row is what the FMI interface costs: ctypes calls into the FMU
 FMU's calls back into Python. A compiled FMU (Simulink, Modelica) pays the first part only.
 Writes bench/results/fmu.json.
 
-    python bench/fmu.py [--fmu PATH [--variables TOML-TABLE]] [--repeat N]
+    python bench/fmu.py [--fmu PATH [--variables TOML-TABLE]] [--repeat N] [--window A:B]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import tomllib
@@ -75,8 +76,12 @@ def main() -> None:
     ap.add_argument("--variables", default="",
                     help='its variable map as a TOML inline table, e.g. "{v = \\"speed\\"}"')
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--window", metavar="A:B",
+                    help="a window of the cycle, s (default: the whole cycle; CI's short run)")
     args = ap.parse_args()
     base = config.default()
+    if args.window:
+        base = config.with_overrides(base, window=[float(x) for x in args.window.split(":")])
     rows = {"built-in vehicle": measure(base, args.repeat)}
     if args.fmu:
         fmus = {f"FMU {Path(args.fmu).name}": Path(args.fmu)}
@@ -95,7 +100,7 @@ def main() -> None:
         print(f"  {label:<28} {r['realtime_factor']:7.0f}x {r['us_per_step']:8.1f} "
               f"{r['vehicle_us_per_step']:8.1f} {r['reference_realtime_factor']:9.0f}x "
               f"{r['reference_us_per_step']:8.1f}")
-    out = ROOT / "bench" / "results"
+    out = Path(os.environ.get("IDHIL_BENCH_RESULTS") or ROOT / "bench" / "results")
     out.mkdir(parents=True, exist_ok=True)
     (out / "fmu.json").write_text(json.dumps({"rows": rows}, indent=1))
 

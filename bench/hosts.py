@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import sys
 import tempfile
@@ -41,16 +42,16 @@ from tests.runtime.realtime.hosts.bed_campaign import (  # noqa: E402
     ONE_CLOCK,
     BedCampaign,
     realtime_json,
+    run_wall_minus_monotonic_ns,
     true_offsets_ms,
-    true_wall_minus_monotonic_ns,
 )
 
 
-def run_row(rt: dict, it: dict, wall_minus_mono: int) -> dict:
+def run_row(rt: dict, it: dict) -> dict:
     metas = rt["sites"]
     deadlines = [m["clock"]["step0_deadline_monotonic_ns"] for m in metas.values()]
     began = [m["clock"]["step0_monotonic_ns"] for m in metas.values()]
-    truth = true_offsets_ms(rt, wall_minus_mono)
+    truth = true_offsets_ms(rt, run_wall_minus_monotonic_ns(rt))
     est = rt["clock_offsets"]  # a site that never answered has none (and started at +0)
     errors = {s: est[s]["offset_ms"] - truth[s] if s in est else float("nan") for s in truth}
     bounds = {s: est[s]["rtt_ms"] / 2 if s in est else float("nan") for s in truth}
@@ -86,8 +87,7 @@ def main() -> int:
             result = camp.run_all(["--window", args.window, "--iterations",
                                    str(args.iterations)], timeout_s=3600)
         root = Path(result["out"])
-        wm = true_wall_minus_monotonic_ns()
-        rows = [run_row(realtime_json(root, it["index"]), it, wm)
+        rows = [run_row(realtime_json(root, it["index"]), it)
                 for it in result["iterations"]]
         agree = agreement(root)
     finally:
@@ -110,7 +110,7 @@ def main() -> int:
           f"of the network's effect, < 10 %); energy gap {a['energy_gap_j']:.0f} J "
           f"({a['energy_gap_j'] / a['energy_effect_j']:.1%}, < 10 %): "
           f"{'within' if agree.within_bounds() else 'OUTSIDE'} the one-host bounds")
-    out = ROOT / "bench" / "results"
+    out = Path(os.environ.get("IDHIL_BENCH_RESULTS") or ROOT / "bench" / "results")
     out.mkdir(parents=True, exist_ok=True)
     (out / "hosts.json").write_text(json.dumps(
         {"args": vars(args), "runs": rows, "agreement": a,

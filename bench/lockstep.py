@@ -8,7 +8,7 @@ are (the default: sensor noise, current and speed loops), for ideal rigs, and fo
 they are with no predictor (the vehicle then makes no forecast: what the forecast costs).
 Runs are made as a campaign makes them, with the receivers' predictors.
 
-    python bench/lockstep.py [--json] [--repeat N]
+    python bench/lockstep.py [--json] [--repeat N] [--window A:B]
 """
 
 from __future__ import annotations
@@ -71,8 +71,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--window", metavar="A:B",
+                    help="a window of the cycle, s (default: the whole cycle; CI's short run)")
     args = ap.parse_args()
     cfg = config.default()
+    if args.window:
+        cfg = config.with_overrides(cfg, window=[float(x) for x in args.window.split(":")])
     results = {"as_they_are": measure(cfg, args.repeat),
                "ideal": measure(replace(cfg, rig=replace(cfg.rig, ideal=True)), args.repeat),
                "as_they_are_no_predictor": measure(

@@ -5,13 +5,14 @@ emulated draws' mean (the difference is what the real loopback path adds plus th
 network's release error), p99, jitter, loss, and the clock offset with its error bound (the
 true offset is 0: one clock).
 
-    python bench/netcheck.py [--json] [--seconds S] [--repeat N]
+    python bench/netcheck.py [--json] [--seconds S] [--repeat N] [--quick]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -53,7 +54,10 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--quick", action="store_true",
+                    help=f"one scenario per plane ({SCENARIOS[-1][0]}), as CI runs it")
     args = ap.parse_args()
+    scenarios = SCENARIOS[-1:] if args.quick else SCENARIOS
     rows = []
     with tempfile.TemporaryDirectory() as tmp, Broker() as broker:
         cfg = Path(tmp) / "udp.toml"
@@ -61,7 +65,7 @@ def main() -> None:
         cfg.write_text(f'[realtime]\ndata_plane = "udp"\n[realtime.udp_ports]\n{ports}\n')
         planes = {"mqtt": ["--broker", broker.url], "udp": [str(cfg)]}
         for plane, common in planes.items():
-            for spec, loss in SCENARIOS:
+            for spec, loss in scenarios:
                 for _ in range(args.repeat):
                     t0 = time.perf_counter()
                     row = pair(common, args.seconds, spec, loss, Path(tmp) / "nc")
@@ -75,8 +79,8 @@ def main() -> None:
               f"{r['std_ms']:5.2f} {r['lost']:4d}/{r['emulated_lost']:<4d} {r['reordered']:5d} "
               f"{r['offset_ms']:+7.3f}+-{r['offset_error_ms']:.3f}", file=out)
     result = {"seconds": args.seconds, "runs": rows}
-    results = Path(__file__).parent / "results"
-    results.mkdir(exist_ok=True)
+    results = Path(os.environ.get("IDHIL_BENCH_RESULTS") or Path(__file__).parent / "results")
+    results.mkdir(parents=True, exist_ok=True)
     (results / "netcheck.json").write_text(json.dumps(result, indent=1))
     if args.json:
         print(json.dumps(result))

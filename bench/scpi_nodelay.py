@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import socket
 import sys
 import time
@@ -107,8 +108,9 @@ def main() -> None:
         print(f"  {r['case']:52}{r['mean_ms']:9.2f}{r['p50_ms']:9.2f}{r['p99_ms']:9.2f}",
               file=out)
     result = {"rows": rows}
-    (ROOT / "bench" / "results").mkdir(exist_ok=True)
-    (ROOT / "bench" / "results" / "scpi_nodelay.json").write_text(json.dumps(result, indent=1))
+    results = Path(os.environ.get("IDHIL_BENCH_RESULTS") or ROOT / "bench" / "results")
+    results.mkdir(parents=True, exist_ok=True)
+    (results / "scpi_nodelay.json").write_text(json.dumps(result, indent=1))
     if args.json:
         print(json.dumps(result))
 

@@ -1,0 +1,76 @@
+"""Every bench script runs, with small parameters, so a bench that rots fails CI.
+
+Each script runs as a subprocess from a temporary folder, its JSON results and published
+figures redirected there (IDHIL_BENCH_RESULTS, IDHIL_FIGURES_DIR: the repository's own are
+left as they are), and must exit 0 having printed its figures: each row names a pattern of
+a figure line of that script's table. The figures themselves are not judged here (a short
+run on a loaded CI machine says little); docs/benchmarks-running.md says how they run.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.runtime.realtime.hosts.bed import unavailable
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(360)]  # subprocesses, real time, a broker
+
+ROOT = Path(__file__).resolve().parents[1]
+NUM = r"[-+]?\d+(\.\d+)?"
+
+# (script, small parameters, a line its output must contain, timeout s). The timeouts are
+# generous (a loaded CI machine); on a quiet 2-core machine the whole module takes ~90 s.
+BENCHES = [
+    ("bridges", ["--samples", "50", "--seconds", "1", "--timeout-ms", "2000"],
+     rf"^\s+serial\s+{NUM}\s+{NUM}", 300),
+    ("clock", ["--seconds", "0.3"], rf"^\s+100Hz\s+idhil\s+\S+\s+{NUM}", 300),
+    ("faults", ["--quick", "--budget", "240"], rf"cycler\s+{NUM}$", 300),
+    ("fidelity", ["--only", "realistic default", "--iterations", "5", "--replays", "0"],
+     rf"^realistic default\s+{NUM}\s+{NUM}", 300),
+    ("fmu", ["--repeat", "1", "--window", "0:20"], rf"built-in vehicle\s+{NUM}x", 300),
+    ("link", ["--count", "100"], rf"idhil/raw p99: {NUM}", 300),
+    ("live", ["--seconds", "0.5"], rf"^\s+mcap\s+{NUM}", 300),
+    ("lockstep", ["--repeat", "1", "--window", "0:20"], rf"whole run\s+{NUM} s", 300),
+    ("netcheck", ["--seconds", "1", "--repeat", "1", "--quick"], rf"^udp\s+\S+\s+{NUM}", 300),
+    ("scpi_nodelay", ["--samples", "10"], rf"^\s+\S.*\s{NUM}\s+{NUM}\s+{NUM}$", 300),
+    ("soak", ["--seconds", "2", "--window", "2"], rf"memory \+\s*{NUM} MB", 300),
+]
+
+
+def run_bench(tmp: Path, script: str, args: list[str], timeout_s: float
+              ) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "IDHIL_BENCH_RESULTS": str(tmp / "results"),
+           "IDHIL_FIGURES_DIR": str(tmp / "figures"), "PYTHONPATH": str(ROOT)}
+    return subprocess.run([sys.executable, str(ROOT / "bench" / f"{script}.py"), *args],
+                          cwd=tmp, env=env, capture_output=True, text=True, timeout=timeout_s)
+
+
+@pytest.mark.parametrize(("script", "args", "figure", "timeout_s"), BENCHES,
+                         ids=[b[0] for b in BENCHES])
+def test_a_bench_script_runs_with_small_parameters_and_prints_its_figures(
+        tmp_path, script, args, figure, timeout_s):
+    done = run_bench(tmp_path, script, args, timeout_s)
+    assert done.returncode == 0, done.stderr[-3000:]
+    printed = done.stdout + done.stderr
+    assert re.search(figure, printed, re.MULTILINE), printed[-3000:]
+    assert "Traceback" not in done.stderr, done.stderr[-3000:]
+
+
+def test_every_bench_script_is_run_here():
+    scripts = {p.stem for p in (ROOT / "bench").glob("*.py")} - {"figures"}
+    assert scripts - {b[0] for b in BENCHES} == {"hosts"}  # below: it needs root
+
+
+def test_the_multi_host_bench_runs_a_short_campaign_on_the_bed(tmp_path):
+    why = unavailable()  # root, network namespaces, libfaketime
+    if why:
+        pytest.skip(why)
+    done = run_bench(tmp_path, "hosts", ["--window", "0:4", "--iterations", "1"], 240)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert re.search(rf"^\s+0\s+{NUM}\s+{NUM}", done.stdout, re.MULTILINE), done.stdout
