@@ -226,11 +226,14 @@ def configure_logging(args: argparse.Namespace) -> None:
     so that the live table and the final lines stay readable. IDHIL_LOG_LEVEL overrides."""
     unattended = args.command in ("run", "standin") or getattr(args, "realtime", False)
     level = os.environ.get("IDHIL_LOG_LEVEL", "INFO" if unattended else "WARNING").upper()
+    # The level applies to idhil's own loggers; the libraries underneath say only what goes
+    # wrong (numexpr, for one, announces its thread count at INFO when pandas imports it).
     logging.basicConfig(
-        level=getattr(logging, level, logging.INFO), stream=sys.stderr,
+        level=logging.WARNING, stream=sys.stderr,
         format="%(asctime)s.%(msecs)03d %(levelname)s %(name)s: %(message)s",
         datefmt="%Y-%m-%dT%H:%M:%S",
     )
+    logging.getLogger("idhil").setLevel(getattr(logging, level, logging.INFO))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -64,6 +64,7 @@ LIVE = ("ready", "done", "aborted", "armed", "running", "error", "estopped")
 IDLE = ("ready", "done", "aborted")
 SESSION_BACKOFF = Backoff(initial_s=0.2, factor=2.0, max_s=5.0)
 RESYNC_S = 10.0  # clock offsets are re-estimated this often during a run
+DISCONNECT_TIMEOUT_S = 5.0  # the broker acknowledges a DISCONNECT in milliseconds; a gone one never
 
 
 @dataclass
@@ -109,7 +110,17 @@ class Coordinator:
                     progress(Progress(summary, total))
         finally:
             self.camp.writer.flush()
-            link.cancel()
+            await self._close_connection(link)
+
+    async def _close_connection(self, link: asyncio.Task[None]) -> None:
+        """End the broker session in order: the task leaves the client's context (MQTT
+        DISCONNECT, socket closed by paho) before the event loop goes. A task cancelled and
+        left to the loop's shutdown is cancelled again inside that context, and a write the
+        client had scheduled then runs on a closed socket (asyncio logs a traceback of
+        add_writer's EBADF)."""
+        link.cancel()
+        with contextlib.suppress(asyncio.CancelledError, aiomqtt.MqttError, TimeoutError):
+            await asyncio.wait_for(link, DISCONNECT_TIMEOUT_S)
 
     # -- the e-stop latch ------------------------------------------------------------------
 
