@@ -6,6 +6,7 @@ import sys
 from typing import Any, TextIO
 
 from idhil.runtime.campaign.campaign import Progress
+from idhil.runtime.campaign.guard_lines import fold
 
 
 class LiveTable:
@@ -38,8 +39,8 @@ class LiveTable:
             cells += [f"{s['reference_rms'].get('P_batt', float('nan')) / 1e3:.3f}"]
             cells += [f"{self.wall:.1f}"]
             self._line(cells)
-        for event in s.get("guard_events", ()):
-            self.out.write(f"  guard: {event}\n")
+        for line in fold(s.get("guard_events", ())):
+            self.out.write(f"  guard: {line}\n")
         for chk in s.get("convergence", {}).values():
             if not chk["monotonic"]:
                 self.out.write(f"  warning: {chk['message']}\n")

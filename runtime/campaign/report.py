@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from idhil.runtime.campaign.campaign import CampaignError, read_state
+from idhil.runtime.campaign.guard_lines import fold
 from idhil.runtime.records.run_record import load_npz
 
 KPH = 3.6
@@ -217,7 +218,8 @@ def _page(
                     f"<td>{dev.get('P_batt', float('nan')) / 1e3:.4f}</td>{phys}"
                     f"<td>{s['wall_s']:.2f}</td></tr>")
     head = "".join(f"<th>{e(n)} error RMS, kW</th>" for n in names)
-    events = [ev for s in summaries for ev in s.get("guard_events", [])]
+    events = [f"run {s['index']}: {line}" for s in summaries
+              for line in fold(s.get("guard_events", []))]
     warnings = [c["message"] for s in summaries for c in s.get("convergence", {}).values()
                 if not c["monotonic"]]
     links = summaries[0]["links"] if summaries else {}
