@@ -57,9 +57,16 @@ def run_campaign(camp: Campaign, iterations: int, as_json: bool) -> int:
         print(f"reduction after {len(result['iterations']) - 1} iterations: "
               f"{red:.2%} (E/E0 {1 - red:.4f})", file=sys.stderr)
     print(f"report: {report}", file=sys.stderr)
+    camp.writer.flush()
+    print(f"records: {camp.root} ({folder_mb(camp.root):.0f} MB)", file=sys.stderr)
     if as_json:
         print(json.dumps(result))
     return 0
+
+
+def folder_mb(root: Path) -> float:
+    """What a campaign folder holds on disk, MB (1e6 bytes)."""
+    return sum(f.stat().st_size for f in root.rglob("*") if f.is_file()) / 1e6
 
 
 def demo(iterations: int, out: Path, as_json: bool) -> int:
