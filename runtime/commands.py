@@ -47,15 +47,18 @@ def run_campaign(camp: Campaign, iterations: int, as_json: bool) -> int:
     print(f"campaign {camp.root}", file=sys.stderr)
     table = LiveTable(tuple(camp.learners))
     camp.run(iterations, table)
+    from idhil.runtime.campaign import outcome
     from idhil.runtime.campaign.report import write_report
 
+    base = outcome.uncompensated(camp)  # one more run: the yardstick of the closing lines
+    outcome.save(camp.root, base)
+    camp.writer.flush()
     report = write_report(camp.root)
     result = camp.result()
+    result["uncompensated"] = base
     result["wall_total_s"] = time.perf_counter() - t0
-    red = result["reduction"]
-    if red is not None:
-        print(f"reduction after {len(result['iterations']) - 1} iterations: "
-              f"{red:.2%} (E/E0 {1 - red:.4f})", file=sys.stderr)
+    for line in outcome.closing_lines(base, result):
+        print(line, file=sys.stderr)
     print(f"report: {report}", file=sys.stderr)
     camp.writer.flush()
     print(f"records: {camp.root} ({folder_mb(camp.root):.0f} MB)", file=sys.stderr)

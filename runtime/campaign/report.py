@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from idhil.runtime.campaign import outcome
 from idhil.runtime.campaign.campaign import CampaignError, read_state
 from idhil.runtime.campaign.guard_lines import fold
 from idhil.runtime.records.run_record import load_npz
@@ -196,6 +197,28 @@ def _save(plt: Any, fig: Any, path: Path) -> str:
     return path.name
 
 
+def _outcome(root: Path, summaries: list[dict[str, Any]], state: dict) -> str:
+    """The opening: each signal's and physical output's deviation from the zero-delay run,
+    last run against the uncompensated one, and E/E0 beside its floor (campaign.outcome)."""
+    base = outcome.load(root)
+    done = [s for s in summaries if not s["aborted"]]
+    if base is None or not done:
+        return ""
+    e = html.escape
+    body = "".join(
+        f"<tr><td style='text-align:left'>{e(r.name)}</td><td>{e(r.unit)}</td>"
+        f"<td>{r.uncompensated:.3f}</td><td>{r.last:.3f}</td>"
+        f"<td>{'' if r.reduction is None else f'{r.reduction:.0%}'}</td></tr>"
+        for r in outcome.rows(base, summaries))
+    floor = state.get("floor_ratio")
+    return (f"<p>Deviation from the zero-delay run after {done[-1]['index']} iterations, "
+            f"against the uncompensated run ({e(outcome.DEVIATION_MEANS)}).</p>"
+            "<table><tr><th>signal</th><th>unit</th><th>uncompensated</th><th>last run</th>"
+            f"<th>down</th></tr>{body}</table>"
+            f"<p>E/E<sup>0</sup> <b>{done[-1]['E_ratio']:.3f}</b> beside its floor "
+            f"<b>{_num(floor)}</b> ({e(outcome.METRIC_MEANS)}).</p>")
+
+
 def _page(
     root: Path, state: dict, summaries: list[dict[str, Any]], figs: list, plotted: bool
 ) -> str:
@@ -239,6 +262,7 @@ def _page(
 <style>body{{font-family:sans-serif;max-width:1100px;margin:2em auto}}table{{border-collapse:collapse}}
 td,th{{border:1px solid #ccc;padding:2px 6px;text-align:right}}img{{max-width:100%}}</style></head><body>
 <h1>idhil campaign <code>{e(root.name)}</code></h1>
+{_outcome(root, summaries, state)}
 <p>{len(summaries)} runs; reduction of E after the last complete run: <b>{red:.2%}</b>.</p>
 <p>Floor: the campaign's own estimate of the E/E<sup>0</sup> no law can go below (what does not repeat from run to run: noise, variation): <b>{_num(state.get("floor_ratio"))}</b>. Deviations: RMS against each run's own zero-delay reference.</p>
 <table><tr><th>iteration</th><th>E/E<sup>0</sup></th><th>E/E<sup>0</sup> Internet</th><th>floor</th>{head}<th>P_batt deviation RMS, kW</th><th>speed, kph</th><th>SOC, %</th><th>fuel, g</th><th>wall s</th></tr>
