@@ -33,7 +33,7 @@ row says 15. Columns:
 Also the wall time of a 15-iteration `idhil demo`.
 
     python bench/fidelity.py [--json] [--markdown] [--quick] [--only TEXT] [--seed N]
-                             [--replays N] [--iterations N]
+                             [--replays N] [--iterations N] [--window A:B]
 
 (--markdown: the README's table; `--markdown --from bench/results/fidelity.json` prints it
 from a run already made. --only: the rows whose name contains TEXT; --seed: every row with
@@ -97,10 +97,13 @@ SCENARIOS = [
 
 
 def build(sc: dict[str, Any], seed: int | None = None) -> config.Config:
-    """The row's configuration; `seed` in place of the config's run.seed (None: keep it)."""
+    """The row's configuration; `seed` in place of the config's run.seed (None: keep it),
+    and the row's "window" (s) in place of the whole cycle, if it has one."""
     cfg = config.load(f"builtin:{sc['preset']}") if sc["preset"] else config.default()
     if seed is not None:
         cfg = config.with_overrides(cfg, seed=seed)
+    if sc.get("window") is not None:
+        cfg = config.with_overrides(cfg, window=sc["window"])
     ch = dict(sc["changes"])
     if "delay" in ch:
         cfg = config.with_overrides(cfg, delay=ch.pop("delay"))
@@ -272,6 +275,8 @@ def main() -> None:
                     help="run.seed of every row (default: the config's, 1)")
     ap.add_argument("--iterations", type=int,
                     help="every row's iterations (at least 5; default: the row's, 10 or 15)")
+    ap.add_argument("--window", metavar="A:B",
+                    help="a window of the cycle, s, for every row (default: the whole cycle)")
     ap.add_argument("--replays", type=int, default=REPLAYS,
                     help=f"runs of the last feedforward for the floors (default {REPLAYS}; "
                          "0: none)")
@@ -288,6 +293,9 @@ def main() -> None:
         if args.iterations < 5:
             sys.exit("fidelity: --iterations must be at least 5 (the table reports E/E0 @5)")
         rows_in = [{**r, "iterations": args.iterations} for r in rows_in]
+    if args.window:
+        window = [float(x) for x in args.window.split(":")]
+        rows_in = [{**r, "window": window} for r in rows_in]
     t0 = time.perf_counter()
     with Pool(2) as pool:
         row = partial(run_row, seed=args.seed, replays=args.replays)
@@ -324,7 +332,8 @@ def main() -> None:
     results.mkdir(parents=True, exist_ok=True)
     # A seed's or a selection's rows do not replace the table's (the README reads that).
     tags = (([f"seed{args.seed}"] if args.seed is not None else [])
-            + (["rows"] if args.only or args.iterations is not None else []))
+            + (["rows"] if args.only or args.iterations is not None or args.window
+               else []))
     name = "-".join(["fidelity", *tags]) + ".json"
     (results / name).write_text(json.dumps(result, indent=1))
 
