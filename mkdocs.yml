@@ -19,6 +19,7 @@ nav:
   - Configuration reference: configuration.md
   - Architecture: architecture.md
   - Benchmarks: benchmarks.md
+  - Running the benches: benchmarks-running.md
   - Decisions: decisions.md
 validation:
   nav:

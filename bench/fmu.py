@@ -11,7 +11,7 @@ from the built-in row is what the FMI interface costs: ctypes calls into the FMU
 FMU's calls back into Python. A compiled FMU (Simulink, Modelica) pays the first part only.
 Publishes docs/figures/fmu.json and .md (bench/figures.py).
 
-    python bench/fmu.py [--fmu PATH [--variables TOML-TABLE]] [--repeat N]
+    python bench/fmu.py [--fmu PATH [--variables TOML-TABLE]] [--repeat N] [--window A:B]
 """
 
 from __future__ import annotations
@@ -90,8 +90,12 @@ def main() -> None:
     ap.add_argument("--variables", default="",
                     help='its variable map as a TOML inline table, e.g. "{v = \\"speed\\"}"')
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--window", metavar="A:B",
+                    help="a window of the cycle, s (default: the whole cycle; CI's short run)")
     args = ap.parse_args()
     base = config.default()
+    if args.window:
+        base = config.with_overrides(base, window=[float(x) for x in args.window.split(":")])
     rows = {"built-in vehicle": measure(base, args.repeat)}
     if args.fmu:
         fmus = {f"FMU {Path(args.fmu).name}": Path(args.fmu)}
