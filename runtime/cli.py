@@ -217,6 +217,10 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--format", required=True, metavar="mdf|csv|parquet")
     exp.add_argument("--iteration", type=_nonneg_int, help="this run only (default: every run)")
     exp.add_argument("--out", help="where to write the files (default: DIR/export)")
+    exp.add_argument("--time", choices=("run", "cycle", "absolute"), default="run",
+                     help="time axis of t: run (k dt from the run's first step, default), "
+                     "cycle (the drive cycle's time: window start + k dt) or absolute (the "
+                     "wall instant of each step, from the run's recorded start)")
     return parser
 
 

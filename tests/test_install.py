@@ -96,7 +96,8 @@ def test_without_the_extras_a_campaign_reports_without_plots_and_says_so(bare_ve
     assert not list(root.glob("*.png"))
     # CSV needs no extra; MDF4 names the one it needs.
     out = idhil(bare_venv, "export", str(root), "--format", "csv", "--iteration", "0")
-    assert out.returncode == 0 and out.stdout.strip().endswith("iter-000.csv"), out.stderr
+    assert out.returncode == 0 and out.stdout.split() == [
+        str(root / "export" / "iter-000.csv"), str(root / "export" / "iter-000.json")], out.stderr
     out = idhil(bare_venv, "export", str(root), "--format", "mdf")
     assert out.returncode == 2
     assert out.stderr == "idhil: error: MDF export needs asammdf: pip install 'idhil[export]'\n"

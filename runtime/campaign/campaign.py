@@ -60,6 +60,7 @@ from idhil.runtime.links.spec import LinkSpec
 from idhil.runtime.records import npz
 from idhil.runtime.records.background_writer import BackgroundWriter, DiscardingWriter
 from idhil.runtime.records.run_record import RunRecord
+from idhil.runtime.records.start import START_LOCKSTEP
 from idhil.runtime.records.verdict import VerdictRules, verdict
 from idhil.runtime.sites.case_study import CaseStudy, build, link_ranges
 
@@ -269,11 +270,15 @@ class Campaign:
         case = case or self.case_for(m)
         predictors = case.predictors()
         u = corrections.for_run(case.links, schedules, applied, predictors)
+        started_ns = time.time_ns()
         t0 = time.perf_counter()
         record = lockstep.run(
             case.sites, case.links, schedules, u, case.noise(m), index=m,
             seed=self.cfg.run.seed, stale_steps=self.cfg.run.stale_steps, predictors=predictors,
         )
+        # Step 0's wall instant, for exports: a lockstep run has no real-time start, only the
+        # moment it began stepping (simulated time then runs faster than the wall clock).
+        record.meta["summary"] = {"start_ns": started_ns, "start_clock": START_LOCKSTEP}
         return record, time.perf_counter() - t0
 
     def prepare(self, m: int) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -301,6 +306,7 @@ class Campaign:
             self.writer.submit(_unlink, self.iter_dir(m - 1) / "reference.npz")
         summary = self._measure(m, record, ref, wall)
         summary.update(record.meta.get("summary", {}))
+        summary["t0_s"] = self.case.window[0]  # the drive-cycle time of step 0, for exports
         summary["rig"] = record.meta["rig"]
         before = {s: len(st.events) for s, st in self.states.items()}
         summary["convergence"] = {} if record.aborted else self._learn(

@@ -56,6 +56,7 @@ from idhil.runtime.realtime.progress import ProgressLine
 from idhil.runtime.records.assemble import assemble
 from idhil.runtime.records.run_record import RunRecord
 from idhil.runtime.records.site_result import SiteResult
+from idhil.runtime.records.start import START_REALTIME
 from idhil.runtime.records.verdict import verdict
 
 log = logging.getLogger(__name__)
@@ -79,6 +80,7 @@ class Coordinator:
     refused: DropCounter = field(default_factory=DropCounter)
     last_error: str = ""  # why the broker connection failed last
     progress_line: ProgressLine = field(default_factory=ProgressLine)
+    start_at: dict[int, int] = field(default_factory=dict)  # run: its start instant, ns
 
     @property
     def name(self) -> str:
@@ -333,6 +335,7 @@ class Coordinator:
             digests[site] = run_plan.digest(pkg)
             await self.publish(topics.package(self.name, site), pkg, qos=1)
         start_at = time.time_ns() + int(cfg.realtime.start_delay_s * 1e9)
+        self.start_at[m] = start_at
         arm = run_plan.ArmCommand(self.name, m, start_at,
                                   {s: e.offset_ns for s, e in offsets.items()}, dumps(cfg), digests)
         await self.publish(topics.control(self.name), arm.to_json(), qos=1)
@@ -419,7 +422,8 @@ class Coordinator:
         missed = {s: r.missed for s, r in got.items() if r is not None}
         reason = verdict(rec, self.camp.verdict_rules(), reason, missed)
         rec.aborted, rec.reason = bool(reason), reason
-        rec.meta["summary"] = {"realtime": True, "missed_steps": missed}
+        rec.meta["summary"] = {"realtime": True, "missed_steps": missed,
+                               "start_ns": self.start_at.get(m, 0), "start_clock": START_REALTIME}
         return rec
 
 

@@ -1,19 +1,33 @@
 """One run's record for test-cell tools: MDF4 (asammdf), CSV or Parquet (pyarrow).
 
-A run is a set of channel groups on one time base `t` (s, the step k times dt): one group per
-site, holding its outputs, the signals derived from them and its inputs as applied, named
-`site.signal`; and one group `coupling`, holding per coupling signal both instances and what
-shaped their difference, named `signal.field` (sender, receiver, correction, age, delay_ms,
-lost). Every channel carries its unit and description from the record (`records.units`).
+A run is a set of channel groups on one time base `t`: one group per site, holding its
+outputs, the signals derived from them and its inputs as applied, named `site.signal`; and one
+group `coupling`, holding per coupling signal both instances and what shaped their difference,
+named `signal.field` (sender, receiver, correction, age, delay_ms, lost: the names the sites'
+MCAP files use too). Every channel carries its unit and description from the record
+(`records.units`); an enumeration or flag (`vehicle.mode`, `battery.clamped`, `*.lost`) its
+text per value.
 
-- MDF4 (`.mf4`): one channel group per group above, each with the master channel `t`; the
-  header's description says which campaign and run it is. A sample that is NaN in the record
-  (a step a real-time site did not run) is also flagged invalid (MDF4 invalidation bits).
+The time axis (`TimeAxis`): `run` is k dt from the run's first step (s); `cycle` adds t0, the
+drive-cycle time of step 0 (the window's start); `absolute` is the wall instant of each step,
+from the run's recorded start instant (`meta["start"]`, said with what it is: a real-time
+start or a lockstep run's wall start). Every file also carries the window, t0, the start
+instant, the idhil version and the config the run used.
+
+- MDF4 (`.mf4`): one channel group per group above, each with the master channel `t`. The
+  header's start time is the start instant, less the master's first value, so that MDF's own
+  absolute time (header start + t) is each step's instant on every axis (`absolute` is the
+  `run` axis: MDF keeps absolute time in the header); the header's comment carries the run's
+  figures, an attachment `campaign.toml` the config. A sample that is NaN in the record (a step
+  a real-time site did not run) is flagged invalid (MDF4 invalidation bits); enumerations get
+  value-to-text conversions.
 - CSV (`.csv`): one table, `t` first; line 1 the channel names, line 2 their units, an empty
-  cell where the record holds NaN.
+  cell where the record holds NaN (`absolute`: t in s since 1970-01-01 UTC); beside it
+  `<run>.json` holds the run's figures, the value texts and the config.
 - Parquet (`.parquet`): one table with the same columns; each field's metadata holds `unit`,
-  `description` and `group`, the schema's metadata `idhil` the run (JSON); null where the
-  record holds NaN.
+  `description` and `group` (and `states` for an enumeration, stored as a dictionary column
+  whose index is the recorded value), the schema's metadata `idhil` the run (JSON) and
+  `idhil.config` the config; null where the record holds NaN; `absolute`: t a UTC timestamp.
 
 asammdf and pyarrow are the `idhil[export]` extra and are imported only by their writer.
 """
@@ -23,13 +37,23 @@ from __future__ import annotations
 import csv
 import json
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any, Literal
 
 import numpy as np
 
 from idhil.runtime.records.run_record import RunArchive, time_base
 from idhil.runtime.records.units import COUPLING_FIELDS
+
+TimeAxis = Literal["run", "cycle", "absolute"]
+TIME_AXES: tuple[TimeAxis, ...] = ("run", "cycle", "absolute")
+_AXIS_TEXT = {
+    "run": "time since the run's first step, k dt",
+    "cycle": "drive-cycle time, t0 + k dt (t0: the cycle time of step 0, the window's start)",
+    "absolute": "wall instant of the step: the run's start instant + k dt",
+}
 
 
 class ExportError(ValueError):
@@ -42,6 +66,7 @@ class Channel:
     values: np.ndarray
     unit: str
     description: str
+    states: Mapping[int, str] | None = None  # an enumeration's value -> text
 
 
 @dataclass(frozen=True)
@@ -52,32 +77,79 @@ class Group:
 
 
 @dataclass(frozen=True)
+class Timing:
+    """Where a run sits in time: `axis` chosen for `t`, `t0_s` [s] the drive-cycle time of
+    step 0, `start_ns` [ns since the Unix epoch] the wall instant of step 0 (None: not
+    recorded, a record from before idhil recorded it) and `start_clock` what that instant is
+    (records.start)."""
+
+    axis: TimeAxis = "run"
+    t0_s: float = 0.0
+    start_ns: int | None = None
+    start_clock: str = ""
+
+
+@dataclass(frozen=True)
 class RunChannels:
-    """One run as channel groups on the time base t (s); meta says which run it is."""
+    """One run as channel groups on the time base t (s; on the `absolute` axis s since the
+    Unix epoch); meta says which run it is, config is the TOML the run used."""
 
     t: np.ndarray
     groups: tuple[Group, ...]
     meta: Mapping[str, object]
+    timing: Timing = field(default_factory=Timing)
+    config: str = ""
+    t_ns: np.ndarray | None = None  # the absolute axis exactly: ns since the Unix epoch
 
     def columns(self) -> list[tuple[Group, Channel]]:
         return [(g, c) for g in self.groups for c in g.channels]
 
+    @property
+    def t_unit(self) -> str:
+        return "s since 1970-01-01T00:00:00Z" if self.timing.axis == "absolute" else "s"
 
-def run_channels(archive: RunArchive, dt: float, meta: Mapping[str, object]) -> RunChannels:
-    """The channel groups of a record read back from coupling.npz; `dt` (s) gives the time
-    base of archives written before it was recorded."""
+    @property
+    def t_description(self) -> str:
+        return _AXIS_TEXT[self.timing.axis]
+
+
+def run_channels(archive: RunArchive, dt: float, meta: Mapping[str, object],
+                 timing: Timing | None = None, config: str = "") -> RunChannels:
+    """The channel groups of a record read back from coupling.npz, on `timing`'s axis; `dt`
+    (s) gives the time base of archives written before it was recorded. ExportError for the
+    `absolute` axis of a run whose start instant was not recorded."""
+    timing = timing or Timing()
     groups = [_site_group(name, archive) for name, _ in sorted(archive.sites.items())]
     coupling = []
     for sig, fields in archive.coupling.items():
         for fld in COUPLING_FIELDS:
             if fld in fields:
                 info = archive.unit(f"{sig}/{fld}")
-                coupling.append(Channel(f"{sig}.{fld}", fields[fld], info.unit, info.description))
+                coupling.append(Channel(f"{sig}.{fld}", fields[fld], info.unit, info.description,
+                                        info.states))
     groups.append(Group("coupling", "both instances of every coupling signal, indexed by k",
                         tuple(coupling)))
     n = len(groups[0].channels[0].values) if groups[0].channels else 0
-    t = archive.t if archive.t is not None else time_base(n, dt)
-    return RunChannels(np.asarray(t, float), tuple(groups), dict(meta))
+    t = np.asarray(archive.t if archive.t is not None else time_base(n, dt), float)
+    about = {**meta, "time_axis": timing.axis, "t0_s": timing.t0_s}
+    if timing.start_ns is not None:
+        about["start"] = _iso(timing.start_ns)
+        about["start_ns"] = timing.start_ns
+        about["start_clock"] = timing.start_clock
+    if timing.axis == "cycle":
+        t = np.round(t + timing.t0_s, 9)
+    elif timing.axis == "absolute":
+        if timing.start_ns is None:
+            raise ExportError(f"run {meta.get('run', '?')} has no recorded start instant "
+                              "(recorded before idhil kept it): use --time run or cycle")
+        t_ns = timing.start_ns + np.round(t * 1e9).astype(np.int64)
+        return RunChannels(t_ns / 1e9, tuple(groups), about, timing, config, t_ns)
+    return RunChannels(t, tuple(groups), about, timing, config)
+
+
+def _iso(ns: int) -> str:
+    """An instant as ISO 8601 UTC, to the microsecond."""
+    return datetime.fromtimestamp(ns / 1e9, UTC).isoformat(timespec="microseconds")
 
 
 def _site_group(name: str, archive: RunArchive) -> Group:
@@ -91,7 +163,7 @@ def _site_group(name: str, archive: RunArchive) -> Group:
         if label in seen:  # an input named like an output: keep both, apart
             label += ".input"
         seen.add(label)
-        channels.append(Channel(label, values, info.unit, info.description + note))
+        channels.append(Channel(label, values, info.unit, info.description + note, info.states))
 
     for i, s in enumerate(site.output_names):
         add(s, site.outputs[:, i])
@@ -103,15 +175,26 @@ def _site_group(name: str, archive: RunArchive) -> Group:
                  tuple(channels))
 
 
-def write(run: RunChannels, path: Path, fmt: str) -> Path:
-    """Write one run in `fmt` (a key of FORMATS) to `path` (its suffix is FORMATS[fmt])."""
+def check_target(out: Path) -> None:
+    """ExportError unless `out` is (or can be made) a folder: it, or a folder above it,
+    being a file is refused before anything is written."""
+    for p in (out, *out.parents):
+        if p.exists():
+            if not p.is_dir():
+                raise ExportError(f"--out {out}: {p} is a file, not a folder")
+            return
+
+
+def write(run: RunChannels, path: Path, fmt: str) -> list[Path]:
+    """Write one run in `fmt` (a key of FORMATS) to `path` (its suffix is FORMATS[fmt]);
+    returns the files written (the run's file first)."""
     if fmt not in FORMATS:
         raise ExportError(f"unknown export format '{fmt}' (expected {', '.join(FORMATS)})")
     suffix, writer = FORMATS[fmt]
     target = path.with_suffix(suffix)
+    check_target(target.parent)
     target.parent.mkdir(parents=True, exist_ok=True)
-    writer(run, target)
-    return target
+    return [target, *writer(run, target)]
 
 
 def _require(module: str, fmt: str) -> None:
@@ -121,29 +204,53 @@ def _require(module: str, fmt: str) -> None:
         raise ExportError(f"{fmt} export needs {module}: pip install 'idhil[export]'") from None
 
 
-def _write_mdf(run: RunChannels, path: Path) -> None:
+def _conversion(states: Mapping[int, str]) -> dict[str, object]:
+    """asammdf's value-to-text conversion of an enumeration (its dict form)."""
+    conv: dict[str, object] = {}
+    for i, (value, text) in enumerate(sorted(states.items())):
+        conv[f"val_{i}"] = value
+        conv[f"text_{i}"] = text.encode()
+    conv["default"] = b""
+    return conv
+
+
+def _write_mdf(run: RunChannels, path: Path) -> list[Path]:
     _require("asammdf", "MDF")
     from asammdf import MDF, Signal
 
     mdf = MDF(version="4.10")
     mdf.header.comment = _describe(run.meta)
     mdf.header.project = "idhil"
+    if run.timing.start_ns is not None:
+        # MDF's absolute time is the header's start plus the master channel: the start
+        # instant less the master's first value makes it each step's wall instant.
+        first = float(run.t[0]) if run.t.size and run.timing.axis == "cycle" else 0.0
+        mdf.header.start_time = datetime.fromtimestamp(
+            (run.timing.start_ns - round(first * 1e9)) / 1e9, UTC)
+    t = run.t if run.t_ns is None else (run.t_ns - run.timing.start_ns) / 1e9
     master = ("t", 1)  # the master channel's name, sync type 1: time
     for g in run.groups:
         signals = []
         for c in g.channels:
             values = c.values.astype(np.uint8) if c.values.dtype == bool else c.values
             invalid = ~np.isfinite(values) if values.dtype.kind == "f" else None
+            if c.states is not None and (invalid is None or not invalid.any()):
+                values = values.astype(np.uint8)  # an enumeration's codes, as integers
             signals.append(Signal(
-                values, run.t, unit=c.unit, name=c.name, comment=c.description,
+                values, t, unit=c.unit, name=c.name, comment=c.description,
                 master_metadata=master,
+                conversion=_conversion(c.states) if c.states is not None else None,
                 invalidation_bits=invalid if invalid is not None and invalid.any() else None,
             ))
         mdf.append(signals, acq_name=g.name, comment=g.description)
+    if run.config:
+        mdf.attach(run.config.encode(), file_name="campaign.toml", mime="text/plain",
+                   comment="the config the run used", embedded=True)
     # asammdf gives a file without the .mf4 suffix one; its return value is the file it wrote.
     written = mdf.save(path.with_name(path.stem + ".part.mf4"), overwrite=True)
     mdf.close()
     Path(written).replace(path)
+    return []
 
 
 _CSV_ROWS = 2048
@@ -159,46 +266,78 @@ def _text(values: np.ndarray) -> np.ndarray:
     return text
 
 
-def _write_csv(run: RunChannels, path: Path) -> None:
+def _write_csv(run: RunChannels, path: Path) -> list[Path]:
     cols = [run.t, *(c.values for _, c in run.columns())]
     tmp = path.with_name(path.name + ".tmp")
     with tmp.open("w", newline="", encoding="utf-8") as f:
         w = csv.writer(f)
         w.writerow(["t", *(c.name for _, c in run.columns())])
-        w.writerow(["s", *(c.unit for _, c in run.columns())])
+        w.writerow([run.t_unit, *(c.unit for _, c in run.columns())])
         for k in range(0, run.t.size, _CSV_ROWS):  # in blocks: text arrays are wide
             block = np.column_stack([_text(c[k : k + _CSV_ROWS]) for c in cols])
             w.writerows(block.tolist())
     tmp.replace(path)
+    side = path.with_suffix(".json")
+    about = {
+        "run": dict(run.meta), "config": run.config,
+        "t": {"unit": run.t_unit, "description": run.t_description},
+        "states": {c.name: {str(v): text for v, text in c.states.items()}
+                   for _, c in run.columns() if c.states is not None},
+    }
+    side.write_text(json.dumps(about, indent=1), encoding="utf-8")
+    return [side]
 
 
-def _write_parquet(run: RunChannels, path: Path) -> None:
+def _write_parquet(run: RunChannels, path: Path) -> list[Path]:
     _require("pyarrow", "Parquet")
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    def field(name: str, values: np.ndarray, unit: str, text: str, group: str) -> pa.Field:
-        meta = {"unit": unit, "description": text, "group": group}
-        return pa.field(name, pa.from_numpy_dtype(values.dtype), metadata=meta)
+    def meta(unit: str, text: str, group: str, states: Mapping[int, str] | None
+             ) -> dict[str, str]:
+        out = {"unit": unit, "description": text, "group": group}
+        if states is not None:
+            out["states"] = json.dumps({str(v): s for v, s in states.items()})
+        return out
 
-    fields = [field("t", run.t, "s", "time since the run's first step, k dt", "")]
-    arrays = [run.t]
+    if run.t_ns is not None:
+        t = pa.array(run.t_ns, pa.timestamp("ns", tz="UTC"))
+    else:
+        t = pa.array(run.t)
+    fields = [pa.field("t", t.type, metadata=meta(run.t_unit, run.t_description, "", None))]
+    columns = [t]
     for g, c in run.columns():
-        fields.append(field(c.name, c.values, c.unit, c.description, g.name))
-        arrays.append(c.values)
-    schema = pa.schema(fields, metadata={"idhil": json.dumps(dict(run.meta))})
-    columns = [pa.array(a, mask=np.isnan(a) if a.dtype.kind == "f" else None) for a in arrays]
+        col = _arrow(pa, c.values, c.states)
+        fields.append(pa.field(c.name, col.type,
+                               metadata=meta(c.unit, c.description, g.name, c.states)))
+        columns.append(col)
+    schema = pa.schema(fields, metadata={"idhil": json.dumps(dict(run.meta)),
+                                         "idhil.config": run.config})
     table = pa.Table.from_arrays(columns, schema=schema)
     tmp = path.with_name(path.name + ".tmp")
     pq.write_table(table, tmp, compression="zstd")
     tmp.replace(path)
+    return []
+
+
+def _arrow(pa: Any, values: np.ndarray, states: Mapping[int, str] | None) -> Any:
+    """One column: nulls where the record holds NaN; an enumeration as a dictionary column
+    (index = the recorded value, dictionary = its text), unless it holds a value its table
+    does not know (then the plain numbers, which say what was recorded)."""
+    missing = np.isnan(values) if values.dtype.kind == "f" else None
+    codes = np.where(missing, 0, values) if missing is not None else values
+    if states is None or not np.isin(codes, list(states)).all():
+        return pa.array(values, mask=missing)
+    texts = [states.get(i, str(i)) for i in range(max(states) + 1)]
+    indices = pa.array(codes.astype(np.int8), pa.int8(), mask=missing)
+    return pa.DictionaryArray.from_arrays(indices, pa.array(texts))
 
 
 def _describe(meta: Mapping[str, object]) -> str:
     return "idhil run: " + ", ".join(f"{k} {v}" for k, v in meta.items())
 
 
-FORMATS: dict[str, tuple[str, Callable[[RunChannels, Path], None]]] = {
+FORMATS: dict[str, tuple[str, Callable[[RunChannels, Path], list[Path]]]] = {
     "mdf": (".mf4", _write_mdf),
     "csv": (".csv", _write_csv),
     "parquet": (".parquet", _write_parquet),

@@ -3,6 +3,7 @@ coupling variable, indexed by the common step number k."""
 
 from __future__ import annotations
 
+import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,6 +19,7 @@ from idhil.runtime.records.units import (
     SignalInfo,
     coupling_field,
     lookup,
+    states_of,
 )
 
 
@@ -137,20 +139,48 @@ class RunArchive:
     units: dict[str, SignalInfo]
 
     def unit(self, name: str) -> SignalInfo:
-        """What the archive says of a signal (or a `signal/field` key), else the table."""
+        """What the archive says of a signal (or a `signal/field` key), else the table; the
+        value-to-text table of an enumeration always from records.units."""
         if name in self.units:
-            return self.units[name]
+            info = self.units[name]
+            return SignalInfo(info.unit, info.description, states_of(name))
         sig, _, fld = name.partition("/")
         if fld:
             return coupling_field(sig, fld)
         return lookup(name) or SignalInfo("", "")
 
 
+class ArchiveError(ValueError):
+    """A coupling.npz that cannot be read back as one run: truncated, not an archive, or
+    with arrays that disagree on the run's length or names. The message names the file."""
+
+
 def read_archive(path: Path) -> RunArchive:
+    """coupling.npz read back and checked: every array one run's length, every site's names
+    matching its columns; ArchiveError (naming the file and what is wrong) otherwise."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            raw = {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise
+    except (OSError, EOFError, ValueError, zipfile.BadZipFile) as exc:
+        raise ArchiveError(f"{path}: not a readable run record ({_said(exc)})") from None
+    try:
+        archive = _archive(raw)
+    except ArchiveError as exc:
+        raise ArchiveError(f"{path}: {exc}") from None
+    except (KeyError, IndexError, ValueError) as exc:
+        raise ArchiveError(f"{path}: an incomplete run record ({_said(exc)})") from None
+    return archive
+
+
+def _said(exc: BaseException) -> str:
+    return " ".join(str(exc).strip("'\"").split()) or type(exc).__name__
+
+
+def _archive(raw: dict[str, np.ndarray]) -> RunArchive:
     coupling: dict[str, dict[str, np.ndarray]] = {}
     sites: dict[str, SiteRecord] = {}
-    with np.load(path) as z:
-        raw = {k: z[k] for k in z.files}
     for key, arr in raw.items():
         if key.startswith("site/") or "/" not in key:  # "/"-less keys: t, units
             continue
@@ -167,7 +197,33 @@ def read_archive(path: Path) -> RunArchive:
             {k.removeprefix(prefix): v for k, v in raw.items() if k.startswith(prefix)},
         )
     table = {str(r[0]): SignalInfo(str(r[1]), str(r[2])) for r in raw.get("units", ())}
-    return RunArchive(coupling, sites, raw.get("t"), table)
+    archive = RunArchive(coupling, sites, raw.get("t"), table)
+    _check_lengths(archive)
+    return archive
+
+
+def _check_lengths(a: RunArchive) -> None:
+    """Every array of the archive one run long, and every site's columns named."""
+    lengths: dict[str, int] = {}
+    if a.t is not None:
+        lengths["t"] = len(a.t)
+    for name, s in a.sites.items():
+        for what, arr, names in (("inputs", s.inputs, s.input_names),
+                                 ("outputs", s.outputs, s.output_names)):
+            if arr.ndim != 2 or arr.shape[1] != len(names):
+                raise ArchiveError(f"site {name}'s {what} have {arr.shape[-1]} columns for "
+                                   f"{len(names)} names")
+            lengths[f"{name} {what}"] = arr.shape[0]
+        lengths.update({f"{name} {d}": len(v) for d, v in s.derived.items()})
+    for sig, fields in a.coupling.items():
+        lengths.update({f"{sig}/{f}": len(v) for f, v in fields.items()})
+    if not lengths:
+        raise ArchiveError("holds no signal")
+    if len(set(lengths.values())) > 1:
+        first = next(iter(lengths))
+        odd = next(k for k, n in lengths.items() if n != lengths[first])
+        raise ArchiveError(f"inconsistent: {first} has {lengths[first]} steps, {odd} has "
+                           f"{lengths[odd]}")
 
 
 def load_npz(path: Path) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, SiteRecord]]:

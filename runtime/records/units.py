@@ -4,6 +4,11 @@ sites' MCAP schemas) and the exporters (`records.export`) read.
 Units are SI, as the sites compute them (W, m/s, rad/s, N m, A, V, kg/s); `-` marks a
 dimensionless quantity (a fraction, an index, a flag). The only non-SI figures are the
 coupling fields recorded in the unit of their name: `delay_ms` (ms) and `age` (steps).
+Spelling: SI style, a space between the factors (`N m`, `N m/s`), in every record, export,
+DBC and page (docs/decisions.md, 2026-12-21).
+
+Enumerations and flags (`STATES`) carry the text of each value, which the exporters turn into
+value-to-text conversions (MDF) and dictionary columns (Parquet).
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ DIMENSIONLESS = "-"
 class SignalInfo:
     unit: str
     description: str
+    states: Mapping[int, str] | None = None  # an enumeration's or a flag's value -> text
 
 
 def _table(rows: Mapping[str, tuple[str, str]]) -> dict[str, SignalInfo]:
@@ -75,6 +81,14 @@ SIGNALS: dict[str, SignalInfo] = _table({
 })
 _RC_BRANCH = re.compile(r"V_rc(\d+)")
 
+# The enumerations and flags among the signals: every value each takes, with its text. The
+# codes run 0..n-1, so a Parquet dictionary's index is the recorded value itself.
+STATES: dict[str, dict[int, str]] = {
+    "mode": {0: "EV", 1: "HEV", 2: "PV"},
+    "clamped": {0: "within limits", 1: "clamped"},
+}
+FIELD_STATES: dict[str, dict[int, str]] = {"lost": {0: "arrived", 1: "lost"}}
+
 # What coupling.npz records per coupling signal; sender, receiver and correction are in the
 # signal's own unit.
 COUPLING_FIELDS: dict[str, SignalInfo] = {
@@ -92,7 +106,7 @@ def lookup(name: str) -> SignalInfo | None:
     """A site signal's unit and meaning (None for a name the table does not know)."""
     info = SIGNALS.get(name)
     if info is not None:
-        return info
+        return SignalInfo(info.unit, info.description, STATES.get(name))
     m = _RC_BRANCH.fullmatch(name)
     if m:
         return SignalInfo("V", f"voltage across RC branch {m.group(1)} of the cell")
@@ -104,5 +118,16 @@ def coupling_field(signal: str, fld: str) -> SignalInfo:
     base = COUPLING_FIELDS.get(fld, SignalInfo("", fld))
     if fld in _SIGNAL_UNIT_FIELDS:
         sig = lookup(signal)
-        return SignalInfo(sig.unit if sig else "", f"{signal} {base.description}")
-    return SignalInfo(base.unit, f"{signal} {base.description}")
+        return SignalInfo(sig.unit if sig else "", f"{signal} {base.description}",
+                          sig.states if sig else None)
+    return SignalInfo(base.unit, f"{signal} {base.description}", FIELD_STATES.get(fld))
+
+
+def states_of(name: str) -> Mapping[int, str] | None:
+    """The value-to-text table of a recorded name: a site signal (`mode`) or a coupling
+    field (`P_batt/lost`); None for a continuous quantity."""
+    sig, _, fld = name.partition("/")
+    if fld:
+        return coupling_field(sig, fld).states
+    info = lookup(name)
+    return info.states if info is not None else None

@@ -1,12 +1,20 @@
 """`idhil export`: a real lockstep campaign's runs, read back with asammdf, pyarrow and the csv
-module, carry every signal with its name, unit, values and time base; bad input is one line
-and exit status 2."""
+module, carry every signal with its name, unit, values and time base, enumerations with their
+texts, the run's start instant, window, t0, the idhil version and its config; bad input
+(including a truncated, inconsistent or missing record and `--out` naming a file) is one line
+and exit status 2, with nothing written."""
 
 from __future__ import annotations
 
 import csv
+import json
+import shutil
+import time
+from datetime import UTC, datetime
+from importlib.metadata import version
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 from asammdf import MDF
@@ -22,12 +30,17 @@ RUNS = ("iter-000", "iter-001", "reference")
 
 @pytest.fixture(scope="module")
 def campaign(tmp_path_factory):
-    """`--window 0:10 --iterations 1`: the reference, the baseline and one learned run."""
-    cfg = config.with_overrides(config.default(), window=(0.0, 10.0))
+    """`--window 100:110 --iterations 1`: the reference, the baseline and one learned run;
+    the wall instants before and after the campaign ran."""
+    cfg = config.with_overrides(config.default(), window=(WINDOW[0], WINDOW[1]))
     root = tmp_path_factory.mktemp("export") / "case-study"
     camp = Campaign.create(cfg, root)
+    before = time.time_ns()
     camp.run(1)
-    return root
+    return root, before, time.time_ns()
+
+
+WINDOW = (100.0, 110.0)
 
 
 def npz_of(root, run: str):
@@ -56,6 +69,7 @@ def export(root, fmt: str, *extra: str) -> int:
 
 
 def test_mdf4_opens_with_asammdf_and_round_trips_names_units_values_and_time(campaign, capsys):
+    campaign = campaign[0]
     assert export(campaign, "mdf") == 0
     printed = capsys.readouterr().out.split()
     assert sorted(printed) == sorted(str(campaign / "export" / f"{r}.mf4") for r in RUNS)
@@ -73,10 +87,11 @@ def test_mdf4_opens_with_asammdf_and_round_trips_names_units_values_and_time(cam
                 np.testing.assert_allclose(mdf.get_master(i), master, rtol=0, atol=1e-9)
             flagged = 0
             for name, (values, unit) in want.items():
-                sig = mdf.get(name, ignore_invalidation_bits=True)
+                sig = mdf.get(name, ignore_invalidation_bits=True, raw=True)
                 assert sig.unit == unit, name
                 np.testing.assert_array_equal(sig.samples, values.astype(sig.samples.dtype))
-                assert sig.samples.dtype == (np.uint8 if values.dtype == bool else values.dtype)
+                coded = values.dtype == bool or name in ("vehicle.mode", "battery.clamped")
+                assert sig.samples.dtype == (np.uint8 if coded else values.dtype), name
                 # NaN (a delay not measured: the sample was still in flight at the end) is
                 # flagged invalid, and a plain read leaves it out.
                 nan = np.isnan(values) if values.dtype.kind == "f" else np.zeros(n, bool)
@@ -88,6 +103,7 @@ def test_mdf4_opens_with_asammdf_and_round_trips_names_units_values_and_time(cam
 
 
 def test_parquet_reads_back_with_pyarrow_with_units_in_the_field_metadata(campaign, capsys):
+    campaign = campaign[0]
     assert export(campaign, "parquet") == 0
     for run in RUNS:
         want = expected(campaign, run)
@@ -99,13 +115,18 @@ def test_parquet_reads_back_with_pyarrow_with_units_in_the_field_metadata(campai
             assert field.metadata[b"unit"].decode() == unit, name
             assert field.metadata[b"group"].decode() == name.split(".")[0] or (
                 field.metadata[b"group"] == b"coupling")
-            np.testing.assert_array_equal(table.column(name).to_numpy(), values)
+            column = table.column(name)
+            if pa.types.is_dictionary(column.type):  # an enumeration: index = value
+                column = column.combine_chunks().indices
+            np.testing.assert_array_equal(column.to_numpy(), values)
         assert b'"run": "%s"' % run.encode() in table.schema.metadata[b"idhil"]
 
 
 def test_csv_has_a_name_line_a_unit_line_and_values_that_read_back_exactly(campaign, capsys):
+    campaign = campaign[0]
     assert export(campaign, "csv", "--iteration", "1", "--out", str(campaign / "csv")) == 0
-    assert [p.name for p in (campaign / "csv").iterdir()] == ["iter-001.csv"]
+    assert sorted(p.name for p in (campaign / "csv").iterdir()) == ["iter-001.csv",
+                                                                   "iter-001.json"]
     want = expected(campaign, "iter-001")
     with (campaign / "csv" / "iter-001.csv").open(newline="") as f:
         rows = list(csv.reader(f))
@@ -132,7 +153,7 @@ def test_csv_has_a_name_line_a_unit_line_and_values_that_read_back_exactly(campa
     ],
 )
 def test_bad_input_is_one_line_and_exit_status_2(campaign, capsys, args, problem):
-    args = [str(campaign) if a == "@campaign" else a for a in args]
+    args = [str(campaign[0]) if a == "@campaign" else a for a in args]
     assert cli.main(["export", *args]) == 2
     err = capsys.readouterr().err
     assert problem in err and err.count("\n") == 1, err
@@ -142,3 +163,121 @@ def test_a_campaign_that_has_recorded_nothing_yet_says_so(tmp_path, capsys):
     Campaign.create(config.default(), tmp_path / "empty")
     assert cli.main(["export", str(tmp_path / "empty"), "--format", "csv"]) == 2
     assert "holds no recorded run yet" in capsys.readouterr().err
+
+
+def start_of(root, m: int) -> int:
+    return json.loads((root / f"iter-{m:03d}" / "summary.json").read_text())["start_ns"]
+
+
+def test_the_cycle_axis_starts_at_the_window_and_mdf_keeps_the_start_instant(campaign, capsys):
+    root, before, after = campaign
+    out = root / "cycle"
+    assert export(root, "mdf", "--iteration", "1", "--time", "cycle", "--out", str(out)) == 0
+    start = start_of(root, 1)
+    assert before <= start <= after  # the lockstep run's wall start
+    with MDF(out / "iter-001.mf4") as mdf:
+        t = mdf.get_master(0)
+        assert t[0] == pytest.approx(WINDOW[0]) and t[-1] == pytest.approx(WINDOW[1] - 0.01)
+        # MDF's absolute time, header start + master, is the run's start at step 0.
+        header = mdf.header.start_time.timestamp()
+        assert header + t[0] == pytest.approx(start / 1e9, abs=1e-6)
+        comment = mdf.header.description
+        assert "lockstep wall start" in comment and "t0_s 100.0" in comment
+        assert f"idhil {version('idhil')}" in comment and "100.0, 110.0" in comment
+        data, name, _ = mdf.extract_attachment(0)
+        assert name.name == "campaign.toml"
+        assert data.decode() == (root / "campaign.toml").read_text()
+
+
+def test_enumerations_carry_their_texts_in_mdf_and_are_dictionaries_in_parquet(campaign,
+                                                                                capsys):
+    root = campaign[0]
+    out = root / "enum"
+    assert export(root, "mdf", "--iteration", "0", "--out", str(out)) == 0
+    assert export(root, "parquet", "--iteration", "0", "--out", str(out)) == 0
+    modes = read_archive(root / "iter-000" / "coupling.npz").sites["vehicle"]
+    recorded = modes.signal("mode").astype(int)
+    with MDF(out / "iter-000.mf4") as mdf:
+        text = mdf.get("vehicle.mode").samples
+        assert set(text.tolist()) <= {b"EV", b"HEV", b"PV"} and len(set(text.tolist())) > 1
+        np.testing.assert_array_equal(text, np.array([b"EV", b"HEV", b"PV"])[recorded])
+        assert set(mdf.get("battery.clamped").samples.tolist()) <= {b"within limits",
+                                                                     b"clamped"}
+    table = pq.read_table(out / "iter-000.parquet")
+    mode = table.column("vehicle.mode")
+    assert pa.types.is_dictionary(mode.type)
+    assert mode.to_pandas().cat.categories.tolist() == ["EV", "HEV", "PV"]
+    assert json.loads(table.schema.field("vehicle.mode").metadata[b"states"]) == {
+        "0": "EV", "1": "HEV", "2": "PV"}
+    assert pa.types.is_dictionary(table.column("P_batt_des.lost").type)
+
+
+def test_the_absolute_axis_is_each_steps_wall_instant_in_parquet_and_csv(campaign, capsys):
+    root = campaign[0]
+    out = root / "absolute"
+    for fmt in ("parquet", "csv"):
+        assert export(root, fmt, "--iteration", "0", "--time", "absolute", "--out",
+                      str(out)) == 0
+    start = start_of(root, 0)
+    table = pq.read_table(out / "iter-000.parquet")
+    assert table.schema.field("t").type == pa.timestamp("ns", tz="UTC")
+    t = table.column("t").to_numpy().astype("datetime64[ns]").astype(np.int64)
+    np.testing.assert_array_equal(t, start + np.arange(t.size) * 10_000_000)
+    meta = json.loads(table.schema.metadata[b"idhil"])
+    assert meta["start"] == datetime.fromtimestamp(start / 1e9, UTC).isoformat(
+        timespec="microseconds")
+    assert meta["window_s"] == list(WINDOW) and meta["t0_s"] == WINDOW[0]
+    assert meta["idhil"] == version("idhil") and meta["time_axis"] == "absolute"
+    assert table.schema.metadata[b"idhil.config"].decode() == (root / "campaign.toml"
+                                                               ).read_text()
+    with (out / "iter-000.csv").open(newline="") as f:
+        rows = list(csv.reader(f))
+    assert rows[1][0] == "s since 1970-01-01T00:00:00Z"
+    assert float(rows[2][0]) == pytest.approx(start / 1e9, abs=1e-6)
+    side = json.loads((out / "iter-000.json").read_text())
+    assert side["run"]["start_ns"] == start and side["states"]["vehicle.mode"]["2"] == "PV"
+    assert side["config"] == (root / "campaign.toml").read_text()
+
+
+@pytest.fixture
+def copy(campaign, tmp_path):
+    root = tmp_path / "case-study"
+    shutil.copytree(campaign[0], root, ignore=shutil.ignore_patterns("export", "csv", "cycle",
+                                                                     "enum", "absolute"))
+    return root
+
+
+def _truncate(root) -> str:
+    path = root / "iter-000" / "coupling.npz"
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    return f"{path}: not a readable run record"
+
+
+def _inconsistent(root) -> str:
+    path = root / "iter-000" / "coupling.npz"
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["P_gen/receiver"] = arrays["P_gen/receiver"][:-5]
+    np.savez(path, **arrays)
+    return f"{path}: inconsistent"
+
+
+def _missing(root) -> str:
+    (root / "iter-000" / "coupling.npz").unlink()
+    return "iter-000/coupling.npz is missing, though"
+
+
+def _out_is_a_file(root) -> str:
+    (root / "out").write_text("not a folder")
+    return "--out"
+
+
+@pytest.mark.parametrize("damage", [_truncate, _inconsistent, _missing, _out_is_a_file])
+def test_a_damaged_record_or_an_out_that_is_a_file_is_one_line_and_nothing_written(
+        copy, capsys, damage):
+    problem = damage(copy)
+    assert export(copy, "parquet", "--out", str(copy / "out")) == 2
+    err = capsys.readouterr().err
+    assert problem in err and err.count("\n") == 1 and "Traceback" not in err, err
+    assert not (copy / "out").is_dir()
+

@@ -40,7 +40,7 @@ from idhil.runtime.broker.mosquitto import Broker, free_port
 from idhil.runtime.campaign.export import export_campaign
 from idhil.runtime.config import schema as config
 from idhil.runtime.realtime.site_launcher import SiteLauncher
-from idhil.runtime.records.mcap import read_messages
+from idhil.runtime.records.mcap import read_messages, summarize
 from idhil.runtime.records.run_record import load_npz, read_archive
 from tests.runtime.realtime.agreement import agreement
 from tests.runtime.records.foxglove_client import FoxgloveClient
@@ -114,10 +114,16 @@ def test_a_realtime_run_records_its_time_base_and_units_and_exports_to_mdf4(loca
     np.testing.assert_allclose(archive.t, np.arange(STEPS) * 0.01, atol=1e-9)
     assert archive.units["I_cell"].unit == "A" and archive.units["P_batt/delay_ms"].unit == "ms"
     (path,) = export_campaign(root, "mdf", tmp_path, iteration=1)
+    summary = json.loads((root / "iter-001" / "summary.json").read_text())
+    armed = int(summarize(root / "iter-001" / "battery.mcap")["metadata"]["idhil"]["start_at_ns"])
+    assert summary["start_ns"] == armed and summary["start_clock"].startswith("real-time start")
     with MDF(path) as mdf:
         soc = mdf.get("battery.SOC", ignore_invalidation_bits=True)
         assert soc.unit == "-"
         np.testing.assert_array_equal(soc.samples, archive.sites["battery"].signal("SOC"))
+        # The header's start is the instant the coordinator armed step 0 for (to the us).
+        assert abs(mdf.header.start_time.timestamp() * 1e9 - armed) < 1e3
+        assert "real-time start" in mdf.header.description
     with (root / "iter-001" / "battery.mcap").open("rb") as f:
         schemas = make_reader(f).get_summary().schemas.values()
     signals = json.loads(next(s.data for s in schemas if s.name == "idhil.SiteSignals"))

@@ -13,7 +13,7 @@ from asammdf import MDF
 
 from idhil.runtime.clocks import lockstep
 from idhil.runtime.config import schema as config
-from idhil.runtime.records.export import ExportError, run_channels, write
+from idhil.runtime.records.export import ExportError, Timing, run_channels, write
 from idhil.runtime.records.run_record import read_archive
 from idhil.runtime.sites import case_study
 
@@ -36,7 +36,7 @@ def realtime_style(tmp_path_factory):
 
 
 def test_mdf4_flags_the_steps_not_run_invalid_and_keeps_them_as_nan(realtime_style, tmp_path):
-    path = write(realtime_style, tmp_path / "iter-000", "mdf")
+    path = write(realtime_style, tmp_path / "iter-000", "mdf")[0]
     assert path.name == "iter-000.mf4"
     t = realtime_style.t
     with MDF(path) as mdf:
@@ -55,11 +55,11 @@ def test_mdf4_flags_the_steps_not_run_invalid_and_keeps_them_as_nan(realtime_sty
 
 def test_parquet_holds_nulls_and_csv_empty_cells_where_steps_were_not_run(realtime_style,
                                                                           tmp_path):
-    table = pq.read_table(write(realtime_style, tmp_path / "r", "parquet"))
+    table = pq.read_table(write(realtime_style, tmp_path / "r", "parquet")[0])
     col = table.column("battery.V_cell")
     assert col.null_count == MISSED.stop - MISSED.start
     assert table.column("vehicle.v").null_count == 0
-    with write(realtime_style, tmp_path / "r", "csv").open(newline="") as f:
+    with write(realtime_style, tmp_path / "r", "csv")[0].open(newline="") as f:
         rows = list(csv.reader(f))
     i = rows[0].index("battery.V_cell")
     cells = [r[i] for r in rows[2:]]
@@ -70,3 +70,15 @@ def test_an_unknown_format_is_refused_by_name(realtime_style, tmp_path):
     with pytest.raises(ExportError, match=r"unknown export format 'xls'.*mdf, csv, parquet"):
         write(realtime_style, tmp_path / "r", "xls")
     assert not list(tmp_path.iterdir())
+
+
+def test_the_absolute_axis_of_a_run_recorded_without_its_start_instant_is_refused(tmp_path):
+    cfg = config.default()
+    case = case_study.build(replace(cfg, run=replace(cfg.run, window_s=(0.0, 0.5))))
+    rec = lockstep.run(case.sites, case.links, case.schedules(0))
+    rec.save_npz(tmp_path / "coupling.npz")
+    archive = read_archive(tmp_path / "coupling.npz")
+    with pytest.raises(ExportError, match="iter-000 has no recorded start instant"):
+        run_channels(archive, rec.dt, {"run": "iter-000"}, Timing("absolute", 0.0, None))
+    run = run_channels(archive, rec.dt, {"run": "iter-000"}, Timing("cycle", 3.5, None))
+    assert run.t[0] == 3.5 and "start" not in run.meta

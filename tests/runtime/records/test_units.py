@@ -14,7 +14,7 @@ from idhil.runtime.config import schema as config
 from idhil.runtime.records import npz
 from idhil.runtime.records.mcap import signals_channel
 from idhil.runtime.records.run_record import load_npz, read_archive
-from idhil.runtime.records.units import COUPLING_FIELDS, coupling_field, lookup
+from idhil.runtime.records.units import COUPLING_FIELDS, SIGNALS, coupling_field, lookup
 from idhil.runtime.sites import case_study
 
 
@@ -71,10 +71,10 @@ def test_coupling_npz_records_the_time_base_and_every_unit(record, tmp_path):
     assert archive.units["t"].unit == "s"
     for site in record.sites.values():
         for n in site.names():
-            assert archive.units[n] == lookup(n)
+            assert n in archive.units and archive.unit(n) == lookup(n)
     for sig in record.coupling:
         for fld in COUPLING_FIELDS:
-            assert archive.units[f"{sig}/{fld}"] == coupling_field(sig, fld)
+            assert archive.unit(f"{sig}/{fld}") == coupling_field(sig, fld)
     # The time base and the unit table are not mistaken for coupling signals.
     assert set(archive.coupling) == set(record.coupling)
     coupling, sites = load_npz(path)
@@ -101,3 +101,16 @@ def test_the_sites_mcap_schema_describes_each_signal_with_its_unit():
     assert props["I_cell"]["description"].endswith("[A]")
     assert props["V_rc0"]["description"].endswith("[V]")
     json.dumps(schema)  # still plain JSON Schema
+
+
+def test_enumerations_and_flags_carry_a_text_per_value_and_continuous_signals_none():
+    assert lookup("mode").states == {0: "EV", 1: "HEV", 2: "PV"}
+    assert lookup("clamped").states == {0: "within limits", 1: "clamped"}
+    assert coupling_field("P_batt", "lost").states == {0: "arrived", 1: "lost"}
+    assert lookup("P_batt").states is None and coupling_field("P_batt", "sender").states is None
+
+
+
+def test_every_torque_is_spelled_n_m_in_the_unit_table():
+    units = {info.unit for info in SIGNALS.values()}
+    assert "N m" in units and not units & {"Nm", "N.m", "N*m", "N·m"}
