@@ -87,11 +87,11 @@ class SiteRecorder:
         w = self.rec.write
         for sig, held, u, age, stale in received:
             self.stale_at_end[sig] = stale
-            w(self.ch_recv[sig], now_ns, {"k": k, "t": t, "held": held, "u": u,
-                                          "value": held + u, "age": age, "stale": stale},
+            w(self.ch_recv[sig], now_ns, {"k": k, "t": t, "held": held, "correction": u,
+                                          "receiver": held + u, "age": age, "stale": stale},
               live=live)
         for sig, value, seq in sent:
-            w(self.ch_sent[sig], now_ns, {"k": k, "t": t, "value": value, "seq": seq},
+            w(self.ch_sent[sig], now_ns, {"k": k, "t": t, "sender": value, "seq": seq},
               live=live)
         w(self.ch_signals, now_ns, {"k": k, "t": t, "values": dict(zip(self.names, outputs))},
           live=live)

@@ -38,10 +38,13 @@ every chunk to the disk, at the price of a blocking ``fsync`` (milliseconds on a
 the step loop every flush interval.
 
 Coupling instances are recorded as two messages, because in real time the two instances live
-in two processes: the sender records what it computed and sent (``coupling_sent_channel``),
-the receiver what it held, the correction it added and what it applied
-(``coupling_received_channel``). ``e(k) = c_sender(k) - c_receiver(k)`` is formed offline by
-joining the two sites' files on ``k``.
+in two processes: the sender records what it computed and sent (``coupling_sent_channel``:
+``sender``), the receiver what it held, the correction it added and what it applied
+(``coupling_received_channel``: ``held``, ``correction``, ``receiver``, ``age``, ``stale``).
+``e(k) = c_sender(k) - c_receiver(k)`` is formed offline by joining the two sites' files on
+``k``. The field names are coupling.npz's and the exports' (records.units.COUPLING_FIELDS);
+files written before they were (``value``, ``u``) are read back under the new names
+(``read_messages``).
 
 Not thread-safe: one recorder belongs to one step loop.
 """
@@ -366,20 +369,39 @@ def _records(path: Path) -> Iterator[McapRecord]:
             return
 
 
+# Field names of the coupling channels before they took coupling.npz's (idhil <= 0.x files):
+# schema name -> {old name: new name}.
+_RENAMED = {
+    "idhil.CouplingSent": {"value": "sender"},
+    "idhil.CouplingReceived": {"u": "correction", "value": "receiver"},
+}
+
+
+def _renamed(message: dict[str, Any], names: dict[str, str]) -> dict[str, Any]:
+    return {names.get(k, k): v for k, v in message.items()}
+
+
 def read_messages(
     path: Path, topics: set[str] | None = None
 ) -> Iterator[tuple[str, int, dict[str, Any]]]:
     """Yield ``(topic, log_time_ns, message)`` in the order written. Works on a file whose
     writer was killed: it reads front to back (no summary needed) and returns what the last
-    whole chunk holds."""
-    channels: dict[int, str] = {}
+    whole chunk holds. Coupling messages of files written before the fields took their
+    present names come back under those names."""
+    channels: dict[int, tuple[str, dict[str, str]]] = {}
+    renames: dict[int, dict[str, str]] = {}
     for record in _records(Path(path)):
         if isinstance(record, Message):
-            topic = channels[record.channel_id]
+            topic, names = channels[record.channel_id]
             if topics is None or topic in topics:
-                yield topic, record.log_time, json.loads(record.data)
+                msg = json.loads(record.data)
+                yield topic, record.log_time, _renamed(msg, names) if names else msg
         elif isinstance(record, McapChannel):
-            channels[record.id] = record.topic
+            channels[record.id] = (record.topic, renames.get(record.schema_id, {}))
+        elif isinstance(record, Schema):
+            props = json.loads(record.data or b"{}").get("properties", {})
+            old = _RENAMED.get(record.name, {})
+            renames[record.id] = {a: b for a, b in old.items() if a in props}
 
 
 def summarize(path: Path) -> dict[str, Any]:
@@ -508,7 +530,7 @@ def coupling_sent_channel(site: str, signal: str) -> Channel:
         "Sender instance of a coupling variable at step k.",
         {
             **_step_fields(),
-            "value": _number("c_sender(k), as computed and sent", _unit(signal)),
+            "sender": _number("c_sender(k), as computed and sent", _unit(signal)),
             "seq": _integer("sequence number of the sample sent"),
         },
     )
@@ -519,13 +541,13 @@ def coupling_received_channel(site: str, signal: str) -> Channel:
     unit = _unit(signal)
     return _channel(
         f"/{site}/coupling/{signal}/received", "idhil.CouplingReceived",
-        "Receiver instance of a coupling variable at step k; held and value are left out "
+        "Receiver instance of a coupling variable at step k; held and receiver are left out "
         "until a first sample has arrived.",
         {
             **_step_fields(),
             "held": _number("newest sample held (zero-order hold)", unit),
-            "u": _number("feedforward correction u(k) added", unit),
-            "value": _number("c_receiver(k) = held + u, applied", unit),
+            "correction": _number("feedforward correction u(k) added", unit),
+            "receiver": _number("c_receiver(k) = held + correction, applied", unit),
             "age": _integer("k minus the held sample's step tag", "steps"),
             "stale": _flag("held sample older than the staleness limit"),
         },

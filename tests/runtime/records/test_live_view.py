@@ -42,8 +42,9 @@ def test_the_live_view_streams_what_the_recorder_writes_on_the_same_topics_and_s
 
                 await fox.until_streaming(probe, 5.0)
                 fox.received.clear()
-                rec.write(ids[0], 2_000, {"k": 7, "t": 0.07, "held": float("nan"), "u": 0.0,
-                                          "value": 3.0, "age": 2, "stale": False})
+                rec.write(ids[0], 2_000, {"k": 7, "t": 0.07, "held": float("nan"),
+                                          "correction": 0.0, "receiver": 3.0, "age": 2,
+                                          "stale": False})
                 rec.write(ids[2], 2_001, {"k": 7, "t": 0.07, "lateness_us": 12.5,
                                           "late_steps": 0, "missed": 0}, live=False)
                 rec.event(2_002, "trip", "cell voltage below 2.0 V")

@@ -50,12 +50,12 @@ def _messages(n: int) -> list[tuple[str, int, dict]]:
         t_ns = 1_700_000_000_000_000_000 + k * 10_000_000
         out.append(
             ("/vehicle/coupling/P_batt_des/sent",
-             t_ns, {"k": k, "t": k * 0.01, "value": 1e3 / 7 * k - 0.1, "seq": k})
+             t_ns, {"k": k, "t": k * 0.01, "sender": 1e3 / 7 * k - 0.1, "seq": k})
         )  # fmt: skip
         out.append(
             ("/vehicle/coupling/P_gen/received", t_ns,
-             {"k": k, "t": k * 0.01, "held": k / 3, "u": -0.5 * k, "value": k / 3 - 0.5 * k,
-              "age": k % 9, "stale": k % 5 == 0})
+             {"k": k, "t": k * 0.01, "held": k / 3, "correction": -0.5 * k,
+              "receiver": k / 3 - 0.5 * k, "age": k % 9, "stale": k % 5 == 0})
         )  # fmt: skip
         if k % 2 == 0:
             out.append(
@@ -91,8 +91,8 @@ def test_a_message_its_schema_refuses_is_caught(tmp_path):
     path = tmp_path / "bad.mcap"
     with McapRecorder(path) as rec:
         ch = rec.add_channel(coupling_sent_channel("vehicle", "P_batt_des"))
-        rec.write(ch, 1, {"k": 0, "t": 0.0, "value": 1.0, "seq": 0})
-        rec.write(ch, 2, {"k": "one", "t": 0.01, "value": 1.0, "seq": 1, "extra": True})
+        rec.write(ch, 1, {"k": 0, "t": 0.0, "sender": 1.0, "seq": 0})
+        rec.write(ch, 2, {"k": "one", "t": 0.01, "sender": 1.0, "seq": 1, "extra": True})
     problems = sorted(invalid_messages(path))
     assert len(problems) == 2
     assert all(p.startswith("/vehicle/coupling/P_batt_des/sent #2: ") for p in problems)
@@ -165,7 +165,7 @@ CHILD = textwrap.dedent(
         start, k = time.monotonic(), 0
         while True:
             now = time.time_ns()
-            rec.write(a, now, {"k": k, "t": k * 0.01, "value": 0.5 * k, "seq": k})
+            rec.write(a, now, {"k": k, "t": k * 0.01, "sender": 0.5 * k, "seq": k})
             rec.write(b, now, {"k": k, "t": k * 0.01, "values": {"v_mps": 0.1 * k}})
             k += 1
             time.sleep(max(0.0, start + 0.01 * k - time.monotonic()))
@@ -250,13 +250,14 @@ def test_non_finite_numbers_are_left_out_and_numpy_scalars_become_plain_numbers(
     with McapRecorder(path) as rec:
         ch = rec.add_channel(coupling_received_channel("battery", "P_batt_des"))
         sig = rec.add_channel(signals_channel("battery", ("SOC", "P_batt")))
-        msg = {"k": 0, "t": 0.0, "held": float("nan"), "u": float("-inf")}
-        rec.write(ch, 1, {**msg, "value": np.float64(1.5), "age": np.int64(3), "stale": True})
+        msg = {"k": 0, "t": 0.0, "held": float("nan"), "correction": float("-inf")}
+        rec.write(ch, 1, {**msg, "receiver": np.float64(1.5), "age": np.int64(3),
+                          "stale": True})
         rec.write(sig, 1, {"k": 0, "t": 0.0, "values": {"SOC": np.float32("nan"),
                                                         "P_batt": np.float32(2.5)}})
         rec.event(2, "note", "the word NaN in a string stays", x=np.array([1.0, np.inf]))
     got = [m for _, _, m in read_messages(path)]
-    assert got[0] == {"k": 0, "t": 0.0, "value": 1.5, "age": 3, "stale": True}
+    assert got[0] == {"k": 0, "t": 0.0, "receiver": 1.5, "age": 3, "stale": True}
     assert got[1]["values"] == {"P_batt": 2.5}
     # in a list nothing can be left out: null there (an event's extra figures admit it)
     assert got[2]["cause"] == "the word NaN in a string stays" and got[2]["x"] == [1.0, None]
@@ -329,5 +330,47 @@ def test_signal_schemas_name_each_signals_unit_from_the_unit_table():
     assert values["I_cell"]["description"].endswith("[A]")
     assert values["SOC"]["description"].endswith("[-]")
     assert "not_a_known_signal" not in values
-    sent = coupling_sent_channel("vehicle", "P_batt_des").schema["properties"]["value"]
+    sent = coupling_sent_channel("vehicle", "P_batt_des").schema["properties"]["sender"]
     assert sent["description"].endswith("[W]")
+
+
+def test_coupling_channels_name_their_fields_as_coupling_npz_and_the_exports_do():
+    from idhil.runtime.records.units import COUPLING_FIELDS
+
+    sent = set(coupling_sent_channel("engine", "P_gen").schema["properties"])
+    received = set(coupling_received_channel("vehicle", "P_gen").schema["properties"])
+    assert sent & set(COUPLING_FIELDS) == {"sender"}
+    assert received & set(COUPLING_FIELDS) == {"receiver", "correction", "age"}
+    assert not (sent | received) & {"value", "u"}
+
+
+def test_a_file_written_under_the_old_coupling_field_names_reads_back_under_the_new(tmp_path):
+    from mcap.writer import Writer
+
+    path = tmp_path / "old.mcap"
+    old_sent = {"type": "object", "properties": {"k": {"type": "integer"},
+                                                 "value": {"type": "number"}}}
+    old_recv = {"type": "object", "properties": {"k": {"type": "integer"},
+                                                 "held": {"type": "number"},
+                                                 "u": {"type": "number"},
+                                                 "value": {"type": "number"}}}
+    with path.open("wb") as f:
+        w = Writer(f)
+        w.start(profile="idhil")
+        ids = []
+        for topic, name, schema in (("/engine/coupling/P_gen/sent", "idhil.CouplingSent",
+                                     old_sent),
+                                    ("/vehicle/coupling/P_gen/received",
+                                     "idhil.CouplingReceived", old_recv)):
+            sid = w.register_schema(name, "jsonschema", json.dumps(schema).encode())
+            ids.append(w.register_channel(topic, "json", sid))
+        w.add_message(ids[0], 1, b'{"k": 0, "value": 5.0}', 1)
+        w.add_message(ids[1], 2, b'{"k": 0, "held": 5.0, "u": 0.5, "value": 5.5}', 2)
+        w.finish()
+    got = [m for _, _, m in read_messages(path)]
+    assert got == [{"k": 0, "sender": 5.0},
+                   {"k": 0, "held": 5.0, "correction": 0.5, "receiver": 5.5}]
+    # What the file itself holds is untouched (a third-party reader sees the old names).
+    with path.open("rb") as f:
+        raw = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages()]
+    assert raw[0] == {"k": 0, "value": 5.0}
