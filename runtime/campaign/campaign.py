@@ -59,8 +59,8 @@ from idhil.runtime.links import corrections
 from idhil.runtime.links.spec import LinkSpec
 from idhil.runtime.records import npz
 from idhil.runtime.records.background_writer import BackgroundWriter, DiscardingWriter
+from idhil.runtime.records.provenance import START_LOCKSTEP
 from idhil.runtime.records.run_record import RunRecord
-from idhil.runtime.records.start import START_LOCKSTEP
 from idhil.runtime.records.verdict import VerdictRules, verdict
 from idhil.runtime.sites.case_study import CaseStudy, build, link_ranges
 

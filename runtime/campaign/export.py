@@ -30,8 +30,8 @@ from idhil.runtime.records.export import (
     run_channels,
     write,
 )
+from idhil.runtime.records.provenance import START_REFERENCE, idhil_version
 from idhil.runtime.records.run_record import ArchiveError, read_archive
-from idhil.runtime.records.start import START_REFERENCE
 from idhil.sim import cycle as cycles
 
 _ITER = re.compile(r"iter-(\d+)")
@@ -128,7 +128,7 @@ def _meta(cfg: config_mod.Config, label: str, summary: dict[str, Any] | None) ->
     meta: dict[str, Any] = {"campaign": cfg.campaign.name, "run": label,
                             "dt_s": cfg.run.dt_s, "seed": cfg.run.seed,
                             "window_s": list(cfg.run.window_s) or "the whole cycle",
-                            "idhil": _version()}
+                            "idhil": idhil_version()}
     if label == "reference":
         meta["note"] = "zero network delay between the sites"
     if summary is not None:
@@ -139,11 +139,3 @@ def _meta(cfg: config_mod.Config, label: str, summary: dict[str, Any] | None) ->
             meta["E_ratio"] = summary["E_ratio"]
     return meta
 
-
-def _version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("idhil")
-    except PackageNotFoundError:
-        return "(not installed)"

@@ -54,10 +54,10 @@ from idhil.runtime.realtime import messages, run_plan
 from idhil.runtime.realtime.operator import Operator
 from idhil.runtime.realtime.progress import ProgressLine
 from idhil.runtime.records.assemble import assemble
+from idhil.runtime.records.provenance import START_REALTIME
 from idhil.runtime.records.run_record import RunRecord
 from idhil.runtime.records.site_result import SiteResult
-from idhil.runtime.records.start import START_REALTIME
-from idhil.runtime.records.verdict import verdict
+from idhil.runtime.records.verdict import record_verdict, verdict
 
 log = logging.getLogger(__name__)
 
@@ -288,6 +288,7 @@ class Coordinator:
             resync.cancel()
         wall = time.perf_counter() - t0
         record = self._record(m, reason)
+        self._verdict_to_records(m, record.reason)
         summary = camp.finish(m, record, wall)
         history.append(await self.offsets(patience=2))
         realtime = {
@@ -408,6 +409,20 @@ class Coordinator:
     async def _abort(self, m: int, reason: str) -> None:
         await self.publish(topics.control(self.name), json.dumps(
             {"cmd": "abort", "iteration": m, "reason": reason}), qos=1)
+
+    def _verdict_to_records(self, m: int, reason: str) -> None:
+        """Append run m's verdict to each site's MCAP file that this machine holds and the
+        site has closed (its record came, sent after the file was closed); a site on another
+        host keeps its own file, which then ends with the site's own events only."""
+        camp = self.camp
+        if not camp.persist:
+            return
+        for s in SITES:
+            path = camp.iter_dir(m) / f"{s}.mcap"
+            if (s, m) in self.results and path.is_file():
+                camp.writer.submit(record_verdict, path, s, m, reason)
+            else:
+                log.debug("run %d: no closed %s here to append the verdict to", m, path)
 
     def _record(self, m: int, reason: str) -> RunRecord:
         """One RunRecord of run m from the sites' results, judged by the declared rules."""

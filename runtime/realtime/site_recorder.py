@@ -24,6 +24,7 @@ from idhil.runtime.links.stats import link_stats
 from idhil.runtime.realtime.run_plan import ArmCommand
 from idhil.runtime.records import mcap as mr
 from idhil.runtime.records.mcap import LiveSink
+from idhil.runtime.records.provenance import idhil_version
 from idhil.runtime.records.site_result import SiteResult
 from idhil.runtime.sites.case_study import CaseStudy
 from idhil.runtime.sites.protocol import Site
@@ -42,8 +43,12 @@ class SiteRecorder:
             path,
             metadata={"site": site.name, "campaign": arm.campaign,
                       "iteration": str(arm.iteration), "dt_s": repr(site.dt),
-                      "steps": str(site.steps), "start_at_ns": str(arm.start_at_ns)},
+                      "steps": str(site.steps), "start_at_ns": str(arm.start_at_ns),
+                      "idhil_version": idhil_version()},
             events=mr.events_channel(site.name), source=site.name, live=live,
+            # The config the coordinator armed the run with (this site ran it with its own
+            # [sites] and [realtime] sections: the deployment, not the run's parameters).
+            attachments={"campaign.toml": ("application/toml", arm.config_toml.encode())},
         )
         self.links_in = [ln for ln in case.links if ln.receiver == site.name]
         self.links_out = [ln for ln in case.links if ln.sender == site.name]

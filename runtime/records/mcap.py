@@ -65,8 +65,8 @@ from typing import Any, BinaryIO, Protocol
 
 from mcap.exceptions import EndOfFile
 from mcap.opcode import Opcode
+from mcap.records import Attachment, Footer, Header, McapRecord, Message, Metadata, Schema
 from mcap.records import Channel as McapChannel
-from mcap.records import Footer, Header, McapRecord, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
@@ -110,7 +110,8 @@ class McapRecorder:
     many. ``fsync`` additionally forces every closed chunk to the disk (see the module
     docstring). ``events`` is the channel ``event()`` writes to (default topic "/events"),
     ``source`` the name its foxglove.Log messages carry (the site). ``live``, if given, gets
-    every message too (see the module docstring).
+    every message too (see the module docstring). ``attachments`` ({name: (media type,
+    data)}) are written at the start, beside the metadata (e.g. the config the run used).
     """
 
     def __init__(
@@ -125,6 +126,7 @@ class McapRecorder:
         events: Channel | None = None,
         source: str = "idhil",
         live: LiveSink | None = None,
+        attachments: dict[str, tuple[str, bytes]] | None = None,
     ) -> None:
         if flush_interval_s <= 0:
             raise ValueError(f"flush_interval_s must be > 0, got {flush_interval_s}")
@@ -156,6 +158,9 @@ class McapRecorder:
         self._writer.start(profile=profile)
         if metadata:
             self._writer.add_metadata("idhil", dict(metadata))
+        now = time.time_ns()
+        for name, (media_type, data) in (attachments or {}).items():
+            self._writer.add_attachment(now, now, name, media_type, data)
         # Header and metadata on disk at once: a run killed before its first chunk still
         # leaves a file that says what it was.
         self._file.flush()
@@ -182,7 +187,7 @@ class McapRecorder:
         """Register a channel (its schema once per distinct schema); return its id for
         ``write``. Adding the same topic again with the same schema returns the same id."""
         self._check_open()
-        schema_bytes = json.dumps(ch.schema, separators=(",", ":"), sort_keys=True).encode()
+        schema_bytes = _schema_bytes(ch)
         key = (ch.schema_name, schema_bytes)
         known = self._topics.get(ch.topic)
         if known is not None:
@@ -452,14 +457,86 @@ def summarize(path: Path) -> dict[str, Any]:
     }
 
 
+def append_event(path: Path, log_time_ns: int, kind: str, cause: str, source: str,
+                 metadata: tuple[str, dict[str, str]] | None = None, **fields: Any) -> None:
+    """Append a foxglove.Log event (and a metadata record) to a file another process wrote
+    and closed, e.g. the run's verdict once the coordinator has decided it. MCAP has no
+    append: the file is copied record by record (schemas, channels, messages, metadata and
+    attachments; a killed writer's file up to its last whole record) into a new one that ends
+    with the event, written beside it and renamed over it, so a reader never sees half of
+    it. The event goes on the file's foxglove.Log channel (added as "/events" if it has none).
+    """
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        with open(tmp, "wb") as f:
+            w = Writer(f, compression=CompressionType.ZSTD, enable_crcs=True)
+            events = _copy(path, w)
+            if events is None:
+                events = w.register_channel(
+                    "/events", MessageEncoding.JSON,
+                    w.register_schema("foxglove.Log", SchemaEncoding.JSONSchema,
+                                      _schema_bytes(events_channel(""))))
+            sec, nsec = divmod(max(0, log_time_ns), 1_000_000_000)
+            message = {"timestamp": {"sec": sec, "nsec": nsec}, "level": event_level(kind),
+                       "message": f"{kind}: {cause}", "name": source, "file": "", "line": 0,
+                       "kind": kind, "cause": cause, **fields}
+            data = json.dumps(_finite(message), separators=(",", ":"), default=_jsonable)
+            w.add_message(events, log_time_ns, data.encode(), log_time_ns)
+            if metadata is not None:
+                w.add_metadata(metadata[0], metadata[1])
+            w.finish()
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _copy(path: Path, w: Writer) -> int | None:
+    """Every record of `path` into writer `w` (started with the file's profile); returns
+    the new id of its foxglove.Log channel, if it has one."""
+    schemas: dict[int, int] = {}
+    schema_names: dict[int, str] = {}
+    channels: dict[int, int] = {}
+    events = None
+    started = False
+    for record in _records(path):
+        if isinstance(record, Header):
+            w.start(profile=record.profile, library=record.library)
+            started = True
+        elif isinstance(record, Schema) and record.id not in schemas:
+            schemas[record.id] = w.register_schema(record.name, record.encoding, record.data)
+            schema_names[record.id] = record.name
+        elif isinstance(record, McapChannel) and record.id not in channels:
+            channels[record.id] = w.register_channel(
+                record.topic, record.message_encoding, schemas.get(record.schema_id, 0),
+                dict(record.metadata))
+            if schema_names.get(record.schema_id) == "foxglove.Log":
+                events = channels[record.id]
+        elif isinstance(record, Message):
+            w.add_message(channels[record.channel_id], record.log_time, record.data,
+                          record.publish_time, record.sequence)
+        elif isinstance(record, Metadata):
+            w.add_metadata(record.name, dict(record.metadata))
+        elif isinstance(record, Attachment):
+            w.add_attachment(record.create_time, record.log_time, record.name,
+                             record.media_type, record.data)
+    if not started:
+        w.start(profile="idhil")
+    return events
+
+
+def _schema_bytes(ch: Channel) -> bytes:
+    return json.dumps(ch.schema, separators=(",", ":"), sort_keys=True).encode()
+
+
 # --- the channels the sites record ---------------------------------------------------------
 
 # foxglove.Log levels (Foxglove's well-known schema), and the level each event kind is shown at.
 LOG_LEVELS = {"UNKNOWN": 0, "DEBUG": 1, "INFO": 2, "WARNING": 3, "ERROR": 4, "FATAL": 5}
 _EVENT_LEVELS = {
-    **dict.fromkeys(("trip", "estop", "abort", "error"), LOG_LEVELS["ERROR"]),
-    **dict.fromkeys(("hold", "ramp", "clamp", "stale", "overrun", "warning", "announced"),
-                    LOG_LEVELS["WARNING"]),
+    **dict.fromkeys(("trip", "estop", "abort", "aborted", "error"), LOG_LEVELS["ERROR"]),
+    **dict.fromkeys(("hold", "ramp", "clamp", "stale", "overrun", "warning", "announced",
+                     "degraded"), LOG_LEVELS["WARNING"]),
 }
 
 

@@ -6,16 +6,28 @@ signal, e-stop, operator) or when a coupling link held nothing fresh for longer 
 to the end is **degraded** when a site missed steps or a link lost more than
 `realtime.degraded_loss` of its samples; a degraded run is not learned from either, unless
 `ilc.learn_from_degraded`. The reason is one line naming the site or link.
+
+The verdict goes into each site's MCAP file once the coordinator has decided it
+(`record_verdict`): a foxglove.Log event of kind `aborted`, `degraded` or `complete` and a
+metadata record `idhil.verdict`, so a file opened in Foxglove says whether its run counted,
+even when the run was judged after the site had closed the file (a link stale for too long).
 """
 
 from __future__ import annotations
 
+import logging
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
+from mcap.exceptions import McapError
 
+from idhil.runtime.records.mcap import append_event
 from idhil.runtime.records.run_record import RunRecord
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -60,3 +72,28 @@ def verdict(
     if reason and rules.learn_from_degraded:
         return ""
     return reason
+
+
+def outcome(reason: str) -> str:
+    """The verdict in a word: "complete" (learned from), "degraded" or "aborted"."""
+    if not reason:
+        return "complete"
+    return "degraded" if reason.startswith("degraded") else "aborted"
+
+
+def record_verdict(path: Path, site: str, iteration: int, reason: str) -> None:
+    """Append run `iteration`'s verdict (`reason` as `verdict` gave it, "" for a complete
+    run) to the MCAP file `path` the site wrote and closed (records.mcap.append_event)."""
+    word = outcome(reason)
+    learned = word == "complete"
+    cause = (f"run {iteration} {'learned from' if learned else 'not learned from'}"
+             + (f": {reason}" if reason else "") + " (the coordinator's verdict)")
+    now = time.time_ns()
+    meta = {"outcome": word, "reason": reason, "learned_from": str(learned).lower(),
+            "iteration": str(iteration), "decided_by": "coordinator",
+            "decided_at_ns": str(now)}
+    try:
+        append_event(path, now, word, cause, site, ("idhil.verdict", meta), verdict=word)
+    except (OSError, ValueError, KeyError, McapError) as exc:  # the run's record stands
+        log.warning("run %d: the verdict could not be appended to %s: %s", iteration, path,
+                    exc)

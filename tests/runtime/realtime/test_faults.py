@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 
 from idhil.runtime.broker.client import make_client
 from idhil.runtime.broker.mosquitto import Broker
@@ -218,6 +219,22 @@ def test_twenty_percent_burst_loss(tmp_path):
     check_unchanged_and_readable(rig, result)
     assert "lost 2" in result["iterations"][1]["reason"]  # degraded: about 20 % lost
     check_limits(rig)
+    # Judged by the coordinator after every site had closed its file: each file says so.
+    check_verdict_ends_every_mcap(rig, 1, "degraded", result["iterations"][1]["reason"])
+
+
+def check_verdict_ends_every_mcap(rig: Rig, m: int, outcome: str, reason: str) -> None:
+    """Read with the mcap reader: each site's file of run m ends with the coordinator's
+    verdict, as a foxglove.Log and as the metadata record idhil.verdict."""
+    for site in ("vehicle", "engine", "battery"):
+        with (rig.run_dir(m) / f"{site}.mcap").open("rb") as f:
+            reader = make_reader(f)
+            last = list(reader.iter_messages(topics=[f"/{site}/events"]))[-1]
+            verdict = {md.name: md.metadata for md in reader.iter_metadata()}["idhil.verdict"]
+        log = json.loads(last[2].data)
+        assert last[0].name == "foxglove.Log" and log["kind"] == outcome, log
+        assert reason in log["message"] and "the coordinator's verdict" in log["message"]
+        assert verdict["outcome"] == outcome and verdict["reason"] == reason
 
 
 def test_a_stand_in_device_raising_an_error(tmp_path):

@@ -28,6 +28,8 @@ import socket
 import subprocess
 import sys
 import time
+import tomllib
+from importlib.metadata import version
 from pathlib import Path
 
 import aiomqtt
@@ -42,6 +44,7 @@ from idhil.runtime.config import schema as config
 from idhil.runtime.realtime.site_launcher import SiteLauncher
 from idhil.runtime.records.mcap import read_messages, summarize
 from idhil.runtime.records.run_record import load_npz, read_archive
+from idhil.runtime.records.verdict import outcome
 from tests.runtime.realtime.agreement import agreement
 from tests.runtime.records.foxglove_client import FoxgloveClient
 from tests.runtime.records.schema_check import invalid_messages
@@ -105,6 +108,28 @@ def test_every_message_of_every_site_mcap_is_valid_against_its_channels_schema(l
             assert all(c["lateness_us"] >= 0 for c in clock)
             (stats,) = (msg for _, _, msg in read_messages(path, {f"/{site}/clock/stats"}))
             assert stats["steps"] == STEPS and stats["p99_us"] >= stats["p50_us"]
+
+
+def test_every_site_mcap_ends_with_the_verdict_and_carries_the_config_and_version(
+        local_campaign):
+    root, _ = local_campaign
+    # Whatever the coordinator decided (a loaded machine may abort a run), each file says it.
+    reason = json.loads((root / "iter-002" / "summary.json").read_text())["reason"]
+    for site in ("vehicle", "engine", "battery"):
+        with (root / "iter-002" / f"{site}.mcap").open("rb") as f:
+            reader = make_reader(f)
+            messages = list(reader.iter_messages(log_time_order=False))
+            meta = {md.name: md.metadata for md in reader.iter_metadata()}
+            (config,) = (a for a in reader.iter_attachments() if a.name == "campaign.toml")
+        schema, channel, last = messages[-1]
+        log = json.loads(last.data)
+        assert channel.topic == f"/{site}/events" and schema.name == "foxglove.Log"
+        assert log["kind"] == outcome(reason) and reason in log["message"]
+        assert meta["idhil.verdict"]["learned_from"] == str(not reason).lower()
+        assert ("run 2 learned from" in log["message"]) == (not reason)
+        assert meta["idhil"]["idhil_version"] == version("idhil")
+        assert config.media_type == "application/toml"
+        assert tomllib.loads(config.data.decode())["campaign"]["name"] == "case-study"
 
 
 def test_a_realtime_run_records_its_time_base_and_units_and_exports_to_mdf4(local_campaign,
