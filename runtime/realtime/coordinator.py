@@ -54,6 +54,7 @@ from idhil.runtime.realtime import messages, run_plan
 from idhil.runtime.realtime.operator import Operator
 from idhil.runtime.realtime.progress import ProgressLine
 from idhil.runtime.records.assemble import assemble
+from idhil.runtime.records.live_view import how_to_open
 from idhil.runtime.records.provenance import START_REALTIME
 from idhil.runtime.records.run_record import RunRecord
 from idhil.runtime.records.site_result import SiteResult
@@ -458,8 +459,7 @@ async def run_realtime(camp: Campaign, broker: str | None, auto: bool, iteration
         cfg_file = camp.root / "campaign.toml"
         with SiteLauncher(cfg_file, b.url, camp.root.parent, live_port=live_port) as sites:
             for site, url in sites.live_urls(camp.cfg.realtime.live_host).items():
-                operator.say(f"live view of {site}: {url} (Foxglove: Open connection -> "
-                             "Foxglove WebSocket)")
+                operator.say(f"live view of {site}: {how_to_open(url)}")
             await Coordinator(camp, b.url, operator).main(iterations, progress)
 
 

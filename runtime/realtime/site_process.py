@@ -58,7 +58,7 @@ from idhil.runtime.realtime import messages, run_plan
 from idhil.runtime.realtime.progress import publish_progress
 from idhil.runtime.realtime.site_recorder import SiteRecorder
 from idhil.runtime.realtime.site_run import SiteRun
-from idhil.runtime.records.live_view import LiveView
+from idhil.runtime.records.live_view import LiveView, how_to_open
 from idhil.runtime.records.site_result import SiteResult
 from idhil.runtime.rig.adapter import DeviceAdapter
 from idhil.runtime.rig.setup import open_adapter
@@ -508,7 +508,6 @@ def main(cfg: Config, site: str, broker: str, out: Path) -> int:
         return asyncio.run(SiteProcess(cfg, site, broker, out).main())
     # Before anything else: a live view that cannot start is one line and exit 2.
     with LiveView(cfg.realtime.live_host, port, f"idhil {site}") as live:
-        log.info("%s: live view on %s (Foxglove: Open connection -> Foxglove WebSocket)",
-                    site, live.url)
+        log.info("%s: live view on %s", site, how_to_open(live.url))
         return asyncio.run(SiteProcess(cfg, site, broker, out, live).main())
 

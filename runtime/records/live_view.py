@@ -7,11 +7,14 @@ sees them advertised while the run is under way and withdrawn after it. The mess
 bytes the recorder wrote into its MCAP file, on the same topics with the same schemas.
 
 The server is foxglove-sdk's (`pip install 'idhil[live]'`), on a context of its own rather
-than the SDK's global one. It speaks Foxglove's WebSocket protocol (subprotocol
-"foxglove.sdk.v1"); Foxglove opens it with "Open connection" -> Foxglove WebSocket ->
-ws://HOST:PORT. A message costs the step loop about 1 us while nobody watches and 20-35 us
-once a client subscribes (bench/live.py), hence `realtime.live_every`. Nothing the live view does
-can end a run: a failure to log is counted and logged once.
+than the SDK's global one. It speaks Foxglove's WebSocket protocol under the subprotocol
+"foxglove.sdk.v1" (`SUBPROTOCOL`) and only that: the handshake of a client offering only the
+older name of the same protocol, "foxglove.websocket.v1", is refused with HTTP 400 by the SDK
+before idhil sees it (docs/live-view.md lists which viewers offer which). Foxglove opens it
+with "Open connection" -> Foxglove WebSocket -> ws://HOST:PORT. A message costs the step loop
+about 1 us while nobody watches and 20-35 us once a client subscribes (bench/live.py), hence
+`realtime.live_every`. Nothing the live view does can end a run: a failure to log is counted
+and logged once.
 """
 
 from __future__ import annotations
@@ -24,6 +27,15 @@ from idhil.runtime.config.toml import ConfigError
 log = logging.getLogger(__name__)
 
 INSTALL_HINT = "the live view needs foxglove-sdk: pip install 'idhil[live]'"
+SUBPROTOCOL = "foxglove.sdk.v1"
+REFUSED_SUBPROTOCOL = "foxglove.websocket.v1"
+
+
+def how_to_open(url: str) -> str:
+    """The line that tells an operator how to watch a live view at `url`, and with what."""
+    return (f"{url} (Foxglove WebSocket, subprotocol {SUBPROTOCOL}: the Foxglove app, "
+            "Open connection -> Foxglove WebSocket; a viewer offering only "
+            f"{REFUSED_SUBPROTOCOL} gets HTTP 400, see docs/live-view.md)")
 
 
 class LiveView:

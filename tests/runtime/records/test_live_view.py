@@ -3,14 +3,21 @@ by a real WebSocket client speaking Foxglove's protocol."""
 
 from __future__ import annotations
 
+import asyncio
 import json
 import socket
 
 import pytest
+import websockets
 from mcap.reader import make_reader
 
 from idhil.runtime.config.toml import ConfigError
-from idhil.runtime.records.live_view import LiveView
+from idhil.runtime.records.live_view import (
+    REFUSED_SUBPROTOCOL,
+    SUBPROTOCOL,
+    LiveView,
+    how_to_open,
+)
 from idhil.runtime.records.mcap import (
     McapRecorder,
     clock_channel,
@@ -82,3 +89,32 @@ def test_a_live_view_whose_port_is_taken_is_one_clear_error():
         port = taken.getsockname()[1]
         with pytest.raises(ConfigError, match=f"live view on 127.0.0.1:{port}: .*in use"):
             LiveView("127.0.0.1", port, "idhil vehicle")
+
+
+def test_each_subprotocol_a_client_may_offer_gets_what_the_docs_say(run):
+    """A WebSocket client (the `websockets` package) offering each subprotocol: the SDK's
+    name is accepted with serverInfo, the older name alone is refused with HTTP 400, both
+    together get the SDK's, none is refused too."""
+
+    async def attempt(url: str, offered: list[str]) -> tuple[int, str, str]:
+        try:
+            async with websockets.connect(url, subprotocols=offered or None,
+                                          open_timeout=5) as ws:
+                first = json.loads(await asyncio.wait_for(ws.recv(), 5.0))
+                return 101, ws.subprotocol or "", first["op"]
+        except websockets.InvalidStatus as exc:
+            return exc.response.status_code, "", ""
+
+    async def scenario() -> dict[str, tuple[int, str, str]]:
+        with LiveView("127.0.0.1", 0, "idhil engine") as view:
+            return {" ".join(o) or "(none)": await attempt(view.url, o) for o in (
+                [SUBPROTOCOL], [REFUSED_SUBPROTOCOL], [REFUSED_SUBPROTOCOL, SUBPROTOCOL], [])}
+
+    got = run(scenario())
+    assert got == {
+        "foxglove.sdk.v1": (101, "foxglove.sdk.v1", "serverInfo"),
+        "foxglove.websocket.v1": (400, "", ""),
+        "foxglove.websocket.v1 foxglove.sdk.v1": (101, "foxglove.sdk.v1", "serverInfo"),
+        "(none)": (400, "", ""),
+    }
+    assert SUBPROTOCOL in how_to_open("ws://h:1") and REFUSED_SUBPROTOCOL in how_to_open("x")
