@@ -20,6 +20,7 @@ class Finding:
     key: str
     ok: bool
     detail: str
+    note: bool = False  # usable, but not as the config asks (said, not refused)
 
 
 def check(path: str | None, probe: bool) -> list[Finding]:
@@ -28,6 +29,7 @@ def check(path: str | None, probe: bool) -> list[Finding]:
     found = [Finding("config", True, f"valid: {case.steps} steps of {cfg.run.dt_s:g} s, "
                      f"{len(cfg.ilc.signals)} learned signal(s), law {cfg.ilc.law}")]
     found += [Finding(key, True, detail) for key, detail in case.probe()]  # an FMU's step
+    found += [Finding(key, True, detail, note=True) for key, detail in case.predictor_notes()]
     if probe:
         found += asyncio.run(_probe(cfg))
     return found
@@ -117,7 +119,7 @@ def _why(exc: BaseException) -> str:
 def main(path: str | None, probe: bool) -> int:
     findings = check(path, probe)
     for f in findings:
-        print(f"{'ok' if f.ok else 'FAIL'}  {f.key}: {f.detail}")
+        print(f"{'FAIL' if not f.ok else 'note' if f.note else 'ok'}  {f.key}: {f.detail}")
     bad = [f for f in findings if not f.ok]
     if bad:
         raise ConfigError(f"{bad[0].key}: {bad[0].detail}")

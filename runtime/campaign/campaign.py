@@ -26,6 +26,7 @@ variation did. The conditions go into the run record (`meta["rig"]`) and summary
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import time
@@ -63,6 +64,8 @@ from idhil.runtime.records.provenance import START_LOCKSTEP
 from idhil.runtime.records.run_record import RunRecord
 from idhil.runtime.records.verdict import VerdictRules, verdict
 from idhil.runtime.sites.case_study import CaseStudy, build, link_ranges
+
+log = logging.getLogger(__name__)
 
 STATE_VERSION = 2  # 2: sealed (campaign.integrity)
 
@@ -119,6 +122,7 @@ class Campaign:
         if root.exists() and any(root.iterdir()):
             raise CampaignError(f"{root} already holds a campaign; use --resume or another --out")
         camp = cls._assemble(cfg, root)  # fails on a bad cycle before anything is written
+        camp._say_predictor_notes()
         root.mkdir(parents=True, exist_ok=True)
         (root / "campaign.toml").write_text(config_mod.dumps(cfg), encoding="utf-8")
         camp._save_state()
@@ -150,7 +154,13 @@ class Campaign:
             raise CampaignError(f"{root / 'state.json'}: not a campaign state: {exc}") from None
         if camp.summaries:
             camp._load_learners(camp.iter_dir(len(camp.summaries) - 1) / "learner.npz")
+        camp._say_predictor_notes()
         return camp
+
+    def _say_predictor_notes(self) -> None:
+        """One line per link whose configured predictor cannot run (case_study)."""
+        for key, text in self.case.predictor_notes():
+            log.warning("%s: %s", key, text)
 
     def _load_learners(self, path: Path) -> None:
         try:

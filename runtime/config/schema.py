@@ -7,6 +7,7 @@ its unit (`_w`, `_s`, `_nm`, `_rad_s`, `_ms`, ...).
 
 from __future__ import annotations
 
+import os
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -101,7 +102,9 @@ class VehicleSiteConfig:
             below it. Default: just below the 1300 cells' 30 A charge rating at 3.3 V (129
             kW).
         fmu: path of a co-simulation FMU (FMI 2.0 or 3.0) that replaces the built-in vehicle
-            (sites.fmu_vehicle); "" for the built-in one. Default: built in.
+            (sites.fmu_vehicle); "" for the built-in one. A relative path is taken from the
+            config file's folder (where the file that names it lives, not where idhil runs).
+            Default: built in.
         fmu_variables: the FMU's variable for each site signal; a signal left out uses the
             variable of the same name, "" means the FMU has none. Default: same names.
         fmu_direct_feedthrough: the FMU's outputs answer its inputs within the step (the
@@ -622,7 +625,17 @@ def load(path: str | Path | None) -> Config:
         raise ConfigError(f"config file {p} cannot be read: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"config file {p} is not valid TOML: {exc}") from None
-    return parse(table, str(p))
+    return _paths_from(parse(table, str(p)), p.parent)
+
+
+def _paths_from(cfg: Config, folder: Path) -> Config:
+    """The config with its relative file paths taken from `folder` (the config file's), made
+    absolute so that a frozen copy elsewhere (campaign.toml) names the same file."""
+    fmu = cfg.vehicle_site.fmu
+    if fmu and not Path(fmu).is_absolute():
+        cfg = replace(cfg, vehicle_site=replace(cfg.vehicle_site,
+                                                fmu=os.path.abspath(folder / fmu)))
+    return cfg
 
 
 def parse(table: dict[str, Any], source: str = "config") -> Config:

@@ -123,6 +123,25 @@ class CaseStudy:
         """What each link's receiver applies of what it holds (links.predictor, [ilc])."""
         return predictors(self.cfg, self.links)
 
+    def predictor_notes(self) -> list[tuple[str, str]]:
+        """(config key, one line) per link whose forecast predictor cannot run on what its
+        sender sends: a site that makes no forecast (an FMU without the output mapped)
+        sends the value itself as its forecast, so its receiver holds the newest sample."""
+        notes = []
+        for name, p in self.predictors().items():
+            ln = next(x for x in self.links if x.name == name)
+            site = self.site(ln.sender)
+            if p.kind != "forecast" or getattr(site, "makes_forecast", True):
+                continue
+            what = getattr(getattr(site, "iface", None), "name", f"the {site.name} site")
+            notes.append(("ilc.predictor", (
+                f"{what} has no output mapped to {p.forecast}: the forecast predictor of "
+                f"{name} cannot run, and its receiver holds the newest sample instead (no "
+                "prediction; learning corrects from run 1 on); map "
+                f"vehicle_site.fmu_variables.{p.forecast} to the FMU's forecast, or set "
+                'ilc.predictor = "extrapolate"')))
+        return notes
+
     def accept_rules(self) -> dict[str, AcceptRules]:
         """What each link's receiver takes (links.receiver): the step window and ranges."""
         ranges = link_ranges(self.cfg)

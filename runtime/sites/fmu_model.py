@@ -4,10 +4,15 @@
 a site cannot drive: a file that is not an FMU, an FMU without co-simulation (model exchange
 only), an FMI version other than 2.0 and 3.0, no binary for this platform, a variable the
 site needs that the FMU lacks or that is not a Real (FMI 2.0) / Float64 (FMI 3.0) of the
-right causality, and a declared unit that is not the SI unit the site couples in. A unit is
-judged by its definition's base-unit exponents, factor and offset where the FMU defines it
-(so "kW" is refused as 1000 W), by its name otherwise; a variable without a unit is taken as
-it comes.
+right causality, and a declared unit that cannot be converted to the SI unit the site couples
+in. Every such variable is listed in the one line, so one `check` names them all.
+
+Units: a unit the FMU defines with a BaseUnit of the SI unit's base-unit exponents is
+converted by its factor and offset (FMI: value in base units = factor * value + offset), so
+"km/h" (factor 1/3.6), "kW" (1000) and "%" (0.01) are accepted and idhil couples in SI; one
+of other exponents is refused. A unit the FMU names without defining it is taken by its name:
+a spelling of the SI unit, or one of `NAMED` (km/h, kph, kW, kN, kN.m, km, %); any other is
+refused. A variable without a unit is taken as it comes.
 
 `FmuInstance` is the handful of FMI calls a step needs (set the inputs, do the step, get the
 outputs, save and restore the state), on buffers allocated once, so a step costs three calls
@@ -44,6 +49,12 @@ SI_UNITS: dict[str, tuple[tuple[int, ...], frozenset[str]]] = {
     "m": ((0, 1, 0, 0, 0, 0, 0, 0), frozenset({"m"})),
     "1": ((0, 0, 0, 0, 0, 0, 0, 0), frozenset({"1", ""})),
 }
+# Units an FMU may name without defining them: name -> (SI unit, factor, offset).
+NAMED: dict[str, tuple[str, float, float]] = {
+    "km/h": ("m/s", 1 / 3.6, 0.0), "kph": ("m/s", 1 / 3.6, 0.0), "kW": ("W", 1e3, 0.0),
+    "kN": ("N", 1e3, 0.0), "kN.m": ("N.m", 1e3, 0.0), "km": ("m", 1e3, 0.0),
+    "%": ("1", 0.01, 0.0),
+}  # fmt: skip
 _BASE = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
 _REAL = {"2.0": "Real", "3.0": "Float64"}
 
@@ -62,11 +73,18 @@ class StepRefused(Exception):
 
 @dataclass(frozen=True)
 class Port:
-    """One coupled variable: the site's name for it, the FMU's, its value reference."""
+    """One coupled variable: the site's name for it, the FMU's, its value reference, and how
+    its declared unit maps to SI: si = factor * value + offset."""
 
     signal: str
     variable: str
     vr: int
+    factor: float = 1.0
+    offset: float = 0.0
+
+    @property
+    def scaled(self) -> bool:
+        return self.factor != 1.0 or self.offset != 0.0
 
 
 @dataclass(frozen=True)
@@ -108,23 +126,29 @@ def describe(
     variables = {v.name: v for v in md.modelVariables}
     definitions = {u.name: u for u in md.unitDefinitions}
     real = _REAL[md.fmiVersion]
-    found = []
+    found, problems = [], []
     for wanted, causality in ((inputs, "input"), (outputs, "output")):
         ports = []
         for signal, name in wanted.items():
             v = variables.get(name)
             if v is None:
-                raise FmuError(f"{where} has no variable '{name}' (for {signal}); map "
-                               f"{key}_variables.{signal} to one of its {causality}s")
-            if v.causality != causality:
-                raise FmuError(f"{where}: variable '{name}' (for {signal}) is "
-                               f"{v.causality}, not {causality}")
-            if v.type != real:
-                raise FmuError(f"{where}: variable '{name}' (for {signal}) is {v.type}; "
-                               f"idhil couples {real} variables")
-            _check_unit(v, signal, units.get(signal), definitions, where)
-            ports.append(Port(signal, name, int(v.valueReference)))
+                problems.append(f"has no variable '{name}' (for {signal}), map "
+                                f"{key}_variables.{signal} to one of its {causality}s")
+            elif v.causality != causality:
+                problems.append(f"variable '{name}' (for {signal}) is {v.causality}, not "
+                                f"{causality}")
+            elif v.type != real:
+                problems.append(f"variable '{name}' (for {signal}) is {v.type}; idhil couples "
+                                f"{real} variables")
+            else:
+                scale = _unit_scale(v, signal, units.get(signal), definitions)
+                if isinstance(scale, str):
+                    problems.append(scale)
+                else:
+                    ports.append(Port(signal, name, int(v.valueReference), *scale))
         found.append(tuple(ports))
+    if problems:
+        raise FmuError(f"{where}: " + "; ".join(problems))
     return FmuInterface(p, key, md.fmiVersion, cs.modelIdentifier, md.guid,
                         bool(cs.canGetAndSetFMUstate), found[0], found[1])
 
@@ -155,27 +179,31 @@ def _check_platform(p: Path, where: str) -> None:
                        f"{has})")
 
 
-def _check_unit(v: Any, signal: str, want: str | None, definitions: Mapping[str, Any],
-                where: str) -> None:
+def _unit_scale(v: Any, signal: str, want: str | None, definitions: Mapping[str, Any]
+                ) -> tuple[float, float] | str:
+    """(factor, offset) from the variable's declared unit to the SI unit `want`
+    (si = factor * value + offset), or the line that says why it cannot be converted."""
     declared = v.unit if v.unit is not None else getattr(v.declaredType, "unit", None)
     if want is None or declared is None:
-        return
+        return 1.0, 0.0
     exponents, spellings = SI_UNITS[want]
     d = definitions.get(declared)
     base = getattr(d, "baseUnit", None)
     if base is not None:
         got = tuple(int(getattr(base, b)) for b in _BASE)
-        factor, offset = float(base.factor), float(base.offset)
-        if got == exponents and factor == 1.0 and offset == 0.0:
-            return
         if got == exponents:
-            scale = f"{factor:g} {want}" + (f" + {offset:g}" if offset else "")
-            raise FmuError(f"{where}: variable '{v.name}' (for {signal}) is in '{declared}' "
-                           f"= {scale}; idhil couples {signal} in {want} (SI)")
-    elif declared in spellings:
-        return
-    raise FmuError(f"{where}: variable '{v.name}' (for {signal}) is in '{declared}'; idhil "
-                   f"couples {signal} in {want} (SI)")
+            return float(base.factor), float(base.offset)
+        dims = " ".join(f"{b}^{e}" for b, e in zip(_BASE, got, strict=True) if e) or "1"
+        return (f"variable '{v.name}' (for {signal}) is in '{declared}' ({dims}), not a "
+                f"quantity of {want}: idhil cannot convert it")
+    if declared in spellings:
+        return 1.0, 0.0
+    named = NAMED.get(declared)
+    if named is not None and named[0] == want:
+        return named[1], named[2]
+    return (f"variable '{v.name}' (for {signal}) is in '{declared}', which idhil cannot "
+            f"convert to {want} (define it in the FMU's UnitDefinitions with a BaseUnit "
+            "factor)")
 
 
 class FmuInstance:
@@ -191,6 +219,12 @@ class FmuInstance:
         self._x = (ctypes.c_double * n_in)()
         self._y = (ctypes.c_double * n_out)()
         self._n_in, self._n_out = n_in, n_out
+        # Declared units other than SI: the FMU's value = (si - offset) / factor going in,
+        # si = factor * value + offset coming out (only where a port needs it).
+        self._in_scale = [(p.factor, p.offset) for p in iface.inputs]
+        self._out_scale = [(p.factor, p.offset) for p in iface.outputs]
+        self._scales_in = any(p.scaled for p in iface.inputs)
+        self._scales_out = any(p.scaled for p in iface.outputs)
         self._v3 = iface.fmi_version == "3.0"
         try:
             self._fmu = self._instantiate(unzipdir, instance_name)
@@ -272,7 +306,10 @@ class FmuInstance:
 
     def step(self, x: Sequence[float], t: float, dt: float, final: bool) -> list[float]:
         """Set the inputs, step from t to t + dt, return the outputs. `final`: no state from
-        before t will be restored (FMI's noSetFMUStatePriorToCurrentPoint)."""
+        before t will be restored (FMI's noSetFMUStatePriorToCurrentPoint). Inputs and
+        outputs in SI, converted to and from the FMU's declared units."""
+        if self._scales_in:
+            x = [(a - o) / f for a, (f, o) in zip(x, self._in_scale, strict=True)]
         self._x[:] = x
         fmu, c = self._fmu, self._c
         try:
@@ -291,7 +328,12 @@ class FmuInstance:
         except Exception as exc:
             raise FmuStepFailed(f"{self.iface.key}: {self.iface.name}: doStep failed at "
                                 f"t = {t:.3f} s: {self._status(exc)}") from None
-        return self._y[:]
+        return self._si(self._y[:])
+
+    def _si(self, y: list[float]) -> list[float]:
+        if not self._scales_out:
+            return y
+        return [f * a + o for a, (f, o) in zip(y, self._out_scale, strict=True)]
 
     def outputs(self) -> list[float]:
         """The outputs as they stand (after initialisation: at t = 0)."""
@@ -304,7 +346,7 @@ class FmuInstance:
         except Exception as exc:
             raise FmuError(f"{self.iface.key}: {self.iface.name}: reading its outputs failed: "
                            f"{self._status(exc)}") from None
-        return self._y[:]
+        return self._si(self._y[:])
 
     def _status(self, exc: BaseException) -> str:
         from fmpy.fmi1 import FMICallException

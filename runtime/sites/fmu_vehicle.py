@@ -105,6 +105,8 @@ class FmuVehicleSite:
         self._whole = layout == list(range(len(OUTPUTS)))
         self._layout = layout
         self._forecast, self._p_batt_des = OUTPUTS.index(FORECAST), OUTPUTS.index("P_batt_des")
+        # Without it the site sends P_batt_des as its own forecast (case_study says so).
+        self.makes_forecast = layout[self._forecast] >= 0
         self._held = _Held()
         weakref.finalize(self, self._held.close)
         self._current: FmuVehicleState | None = None  # the token the FMU is in

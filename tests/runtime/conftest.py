@@ -21,6 +21,13 @@ VARIANTS = {
     "stateless2": ("vehicle_fmi2.py", {}, {}),
     "kw2": ("vehicle_fmi2.py", {"units": {"P_gen": "kW"}}, STATE),
     "feet2": ("vehicle_fmi2.py", {"units": {"v": "ft/s"}}, STATE),
+    # km/h, kW and % defined with their factors, kph named only: idhil converts them all
+    "scaled2": ("vehicle_fmi2.py", {"units": {
+        "P_gen": "kW", "P_batt": "kW", "P_eng_dmd": "kW", "P_batt_des": "kW", "SOC": "%",
+        "v_ref": "km/h", "v": "kph"}}, STATE),
+    # three units no factor converts: all named in one refusal
+    "badunits2": ("vehicle_fmi2.py", {"units": {"v": "ft/s", "P_batt": "A", "SOC": "K"}},
+                  STATE),
     "nobrake2": ("vehicle_fmi2.py", {"drop": ["F_brake"]}, STATE),
     "fails2": ("vehicle_fmi2.py", {"fail_at_step": 0}, STATE),
     "fails_later2": ("vehicle_fmi2.py", {"fail_at_step": 300}, STATE),

@@ -53,12 +53,26 @@ def test_a_variable_of_the_wrong_causality_is_refused(fmus):
         fmus["vehicle2"], fmu_variables={"P_gen": "v"})
 
 
-@pytest.mark.parametrize(("variant", "problem"), [
-    ("kw2", "variable 'P_gen' (for P_gen) is in 'kW' = 1000 W; idhil couples P_gen in W"),
-    ("feet2", "variable 'v' (for v) is in 'ft/s'; idhil couples v in m/s"),
-])
-def test_a_unit_other_than_the_si_one_is_refused(fmus, variant, problem):
-    assert problem in refusal(fmus[variant])
+def test_a_unit_no_factor_converts_is_refused(fmus):
+    assert "variable 'v' (for v) is in 'ft/s', which idhil cannot convert to m/s" in refusal(
+        fmus["feet2"])
+
+
+def test_every_unit_that_cannot_be_converted_is_named_in_the_one_refusal(fmus):
+    line = refusal(fmus["badunits2"])
+    assert "variable 'P_batt' (for P_batt) is in 'A' (A^1), not a quantity of W" in line
+    assert "variable 'SOC' (for SOC) is in 'K' (K^1), not a quantity of 1" in line
+    assert "variable 'v' (for v) is in 'ft/s', which idhil cannot convert to m/s" in line
+    assert line.count("; ") == 2
+
+
+def test_units_the_fmu_defines_by_factor_or_names_are_converted(fmus):
+    vehicle = build(fmus["scaled2"]).site("vehicle")
+    ports = {p.signal: p for p in (*vehicle.iface.inputs, *vehicle.iface.outputs)}
+    assert ports["P_gen"].factor == 1000.0 and ports["P_batt_des"].factor == 1000.0
+    assert ports["SOC"].factor == 0.01 and ports["v_ref"].factor == pytest.approx(1 / 3.6)
+    assert ports["v"].factor == pytest.approx(1 / 3.6)  # "kph", named only
+    assert not ports["u_driver"].scaled and ports["P_gen"].offset == 0.0
 
 
 def test_declared_si_units_pass_in_fmi_2_and_3(fmus):

@@ -52,6 +52,19 @@ def test_a_campaign_with_the_fmu_vehicle_matches_the_built_in_run_exactly(
     assert camp.summaries[1]["E_ratio"] < 1.0  # and the learning works on it as on the model
 
 
+def test_an_fmu_in_km_h_kw_and_percent_runs_as_the_built_in_vehicle_does_in_si(
+        fmus, builtin_campaign):
+    """The FMU computes in its declared units (kW, %, km/h); idhil converts each way by the
+    factors the FMU states, so the run is the built-in one up to the rounding of a scaling."""
+    camp = Campaign.in_memory(cfg_with(fmus["scaled2"]))
+    camp.run(1)
+    ours = camp.reference(0).sites["vehicle"]
+    theirs = builtin_campaign.reference(0).sites["vehicle"]
+    np.testing.assert_allclose(ours.outputs, theirs.outputs, rtol=1e-9, atol=1e-6)
+    for mine, built_in in zip(camp.summaries, builtin_campaign.summaries, strict=True):
+        assert mine["E"] == pytest.approx(built_in["E"], rel=1e-9)
+
+
 def test_fmpy_simulates_the_test_fmu_as_the_built_in_step_function_runs(fmus, case):
     from fmpy import simulate_fmu
 

@@ -7,8 +7,9 @@ old, so saving and restoring hands the same value back). A campaign with this FM
 matches the built-in run exactly: the values cross the FMI interface as doubles unchanged.
 
 `resources/variant.json` makes the variants the error tests need: "fail_at_step" (doStep
-fails from that step on), "units" (signal -> unit declared instead of the SI one, with
-"kW" defined as 1000 W), "drop" (variables the FMU leaves out).
+fails from that step on), "units" (signal -> unit declared instead of the SI one, e.g. "kW"
+defined as 1000 W; the FMU then computes in that unit: its values are the SI ones divided by
+the unit's factor), "drop" (variables the FMU leaves out).
 """
 
 import copy
@@ -27,7 +28,9 @@ DEFINITIONS = {
     "W": ({"kg": 1, "m": 2, "s": -3}, 1.0), "kW": ({"kg": 1, "m": 2, "s": -3}, 1000.0),
     "m/s": ({"m": 1, "s": -1}, 1.0), "N.m": ({"kg": 1, "m": 2, "s": -2}, 1.0),
     "N": ({"kg": 1, "m": 1, "s": -2}, 1.0), "m": ({"m": 1}, 1.0), "1": ({}, 1.0),
-    "ft/s": (None, 1.0),
+    "km/h": ({"m": 1, "s": -1}, 1 / 3.6), "%": ({}, 0.01), "A": ({"A": 1}, 1.0),
+    "K": ({"K": 1}, 1.0),
+    "ft/s": (None, 1.0), "kph": (None, 1 / 3.6),  # named only: no BaseUnit
 }
 _BUILTIN = {}
 
@@ -55,6 +58,9 @@ class VehicleCore:
         self.state = self.site.initial_state()
         self.k = 0
         self.fail_at = self.variant.get("fail_at_step", -1)
+        # The FMU's value of a signal in a declared non-SI unit: the SI value / factor.
+        self.factor = {n: DEFINITIONS[u][1] for n, u in self.variant.get("units", {}).items()}
+        self.values["SOC"] /= self.factor.get("SOC", 1.0)
 
     def variables(self):
         """(name, causality, unit) of every variable this variant has."""
@@ -70,11 +76,12 @@ class VehicleCore:
         if 0 <= self.fail_at <= self.k:
             return False
         v = self.values
-        self.site.v_ref[0] = v["v_ref"]
+        si = {n: v[n] * self.factor.get(n, 1.0) for n in INPUTS}
+        self.site.v_ref[0] = si["v_ref"]
         if self.k == 0:  # the built-in vehicle starts at the cycle's first speed
             self.state = self.site.initial_state()
-        self.state, out = self.site.step(self.state, 0, (v["P_gen"], v["P_batt"], v["SOC"]))
-        v.update(zip(OUTPUTS, out))
+        self.state, out = self.site.step(self.state, 0, (si["P_gen"], si["P_batt"], si["SOC"]))
+        v.update((n, y / self.factor.get(n, 1.0)) for n, y in zip(OUTPUTS, out, strict=True))
         self.k += 1
         return True
 
