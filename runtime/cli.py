@@ -207,6 +207,13 @@ def build_parser() -> argparse.ArgumentParser:
                      "plot go (default: realtime.out/netcheck)")
     net.add_argument("--wait", type=float, default=60.0, metavar="S",
                      help="how long either end waits for the other, s")
+    net.add_argument("--clock", choices=("pingpong", "system"), default="pingpong",
+                     help="probing end: how the clocks' offset is known: pingpong (estimated "
+                     "NTP-style, default) or system (the lab keeps the clocks synchronised; "
+                     "offset taken as 0 within --clock-bound-ms)")
+    net.add_argument("--clock-bound-ms", type=float, metavar="B",
+                     help="probing end, with --clock system: how far apart the two clocks may "
+                     "be, ms")
     net.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
 
     rep = sub.add_parser("report", help="(re)generate report.html of a campaign folder")

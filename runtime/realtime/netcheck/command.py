@@ -48,14 +48,14 @@ from idhil.runtime.realtime.netcheck.ends import (
     ProbePlan,
     ProbeResult,
 )
-from idhil.runtime.realtime.netcheck.offset import offset_line
+from idhil.runtime.realtime.netcheck.offset import asymmetry_caveat, offset_line
 from idhil.runtime.realtime.netcheck.plot import plot_delays
 from idhil.runtime.realtime.netcheck.trace import Measurement, table, write_trace
 from idhil.runtime.realtime.netcheck.wire import Wire
 from idhil.sim.network import NetworkPath, parse_delay, stream_id
 
 DEFAULT_SECONDS = 60.0
-PROBE_OPTIONS = ("seconds", "emulate", "loss", "seed")  # what only the probing end takes
+PROBE_OPTIONS = ("seconds", "emulate", "loss", "seed", "clock_bound_ms")  # probing end only
 
 T = TypeVar("T")
 
@@ -103,6 +103,20 @@ def check_options(args: argparse.Namespace, ends: Ends) -> None:
     at the probing one) would silently do nothing."""
     if not (args.wait > 0 and math.isfinite(args.wait)):
         raise ConfigError(f"--wait: must be a positive number of seconds, got {args.wait:g}")
+    bound = args.clock_bound_ms
+    if args.clock == "system":
+        if not ends.probing:
+            raise ConfigError(f"--clock system: for the probing end ({ends.sender}), which "
+                              "sends the clock's bound along with the run")
+        if bound is None:
+            raise ConfigError("--clock system needs --clock-bound-ms B: how far apart the lab "
+                              "keeps the two clocks, in ms (chrony: `chronyc tracking`, PTP: "
+                              "the servo's offset)")
+        if not (0 < bound < 1e4 and math.isfinite(bound)):
+            raise ConfigError(f"--clock-bound-ms: must be a positive number of ms below "
+                              f"10000, got {bound:g}")
+    elif bound is not None:
+        raise ConfigError("--clock-bound-ms: only with --clock system")
     if ends.probing:
         if args.out is not None:
             raise ConfigError(f"--out: the {ends.receiver} end writes the trace; the "
@@ -110,7 +124,7 @@ def check_options(args: argparse.Namespace, ends: Ends) -> None:
         if args.seconds is not None and not (args.seconds > 0 and math.isfinite(args.seconds)):
             raise ConfigError(f"--seconds: must be a positive number, got {args.seconds:g}")
         return
-    given = [f"--{o}" for o in PROBE_OPTIONS if getattr(args, o) is not None]
+    given = [f"--{o.replace('_', '-')}" for o in PROBE_OPTIONS if getattr(args, o) is not None]
     if given:
         raise ConfigError(f"{', '.join(given)}: for the probing end ({ends.sender}); the "
                           f"{ends.receiver} end measures what it is sent")
@@ -150,7 +164,9 @@ def _probe(args: argparse.Namespace, cfg: Config, ends: Ends, say: Callable[[str
     seconds = DEFAULT_SECONDS if args.seconds is None else args.seconds
     steps = max(round(seconds / dt), 1)
     delay, lost = emulation(args, cfg, ends, steps)
-    plan = ProbePlan(ends.link, ends.back, ends.receiver, steps, dt, delay, lost, args.wait)
+    bound_ns = round(args.clock_bound_ms * 1e6) if args.clock == "system" else 0
+    plan = ProbePlan(ends.link, ends.back, ends.receiver, steps, dt, delay, lost, args.wait,
+                     clock_bound_ns=bound_ns)
     wire = Wire.of(cfg.campaign.name, ends.link, ends.values, secrets.randbits(32))
     where, result = _over_plane(args, cfg, ends,
                                 lambda plane: ProbeEnd(plane, wire, plan, say).run())
@@ -227,7 +243,8 @@ def probe_table(rep: dict[str, Any]) -> str:
     if m["received"]:
         lines.append(f"measured there {m['received']} arrived, {m['lost']} lost, "
                      f"{m['reordered']} reordered; delay mean {m['delay_mean_ms']:.2f} "
-                     f"p99 {m['delay_p99_ms']:.2f} std {m['delay_std_ms']:.2f} ms")
+                     f"p99 {m['delay_p99_ms']:.2f} std {m['delay_std_ms']:.2f} ms"
+                     + asymmetry_caveat(m["delay_mean_ms"], rep["clock_offset"]))
     else:
         lines.append(f"measured there no probe arrived ({m['lost']} lost)")
     return "\n".join(lines)

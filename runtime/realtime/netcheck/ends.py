@@ -80,6 +80,7 @@ class ProbePlan:
     lost: np.ndarray | None = None
     wait_s: float = 60.0
     pings: int = 32
+    clock_bound_ns: int = 0  # > 0: `--clock system`, offset taken as 0 within this bound
 
 
 @dataclass(frozen=True)
@@ -145,7 +146,7 @@ class ProbeEnd(_End):
             after = await self._series()
             rtt_p50 = int(np.median([s.rtt_ns for s in before + after]))
             offset = OffsetBracket(clock_sync.estimate(before), clock_sync.estimate(after),
-                                   rtt_p50)
+                                   rtt_p50, p.clock_bound_ns)
             end = End(p.steps, round(p.dt_s * 1e9), start_ns, offset, netem.dropped)
             ack = await self._close(end)
         finally:

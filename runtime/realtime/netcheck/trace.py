@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from idhil.runtime.links.stats import ArrivalLog
-from idhil.runtime.realtime.netcheck.offset import OffsetBracket, offset_line
+from idhil.runtime.realtime.netcheck.offset import OffsetBracket, asymmetry_caveat, offset_line
 from idhil.runtime.realtime.netcheck.wire import Ack, End
 
 
@@ -100,7 +100,8 @@ def table(s: dict[str, Any]) -> str:
     lines = [f"{s['samples']} samples at {s['dt_s'] * 1e3:g} ms ({s['duration_s']:g} s)"]
     if s["received"]:
         lines.append(f"one-way delay  mean {d['mean']:.2f}  p50 {d['p50']:.2f}  "
-                     f"p99 {d['p99']:.2f}  max {d['max']:.2f}  std (jitter) {d['std']:.2f} ms")
+                     f"p99 {d['p99']:.2f}  max {d['max']:.2f}  std (jitter) {d['std']:.2f} ms"
+                     + asymmetry_caveat(d["mean"], s["clock_offset"]))
     else:
         lines.append("one-way delay  no probe arrived")
     lines.append(f"loss           {s['lost']} of {s['samples']} ({s['loss']:.2%})  "

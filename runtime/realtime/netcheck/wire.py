@@ -38,7 +38,7 @@ PONG = name_id("netcheck/pong")
 END = name_id("netcheck/end")
 ACK = name_id("netcheck/ack")
 _KINDS = {PING: "ping", PONG: "pong", END: "end", ACK: "ack"}
-_COUNTS = {PING: 1, PONG: 2, END: 10, ACK: 6}  # values each kind carries
+_COUNTS = {PING: 1, PONG: 2, END: 11, ACK: 6}  # values each kind carries
 
 
 @dataclass(frozen=True)
@@ -115,7 +115,7 @@ class Wire:
         b, a = e.offset.before, e.offset.after
         values = (b.offset_ns, b.rtt_ns, b.samples, b.at_ns - e.start_ns,
                   a.offset_ns, a.rtt_ns, a.samples, a.at_ns - e.start_ns, e.offset.rtt_p50_ns,
-                  e.emulated_lost)
+                  e.emulated_lost, e.offset.system_bound_ns)
         return self._pack(END, e.sent, e.dt_ns, e.start_ns, tuple(float(v) for v in values))
 
     def ack(self, a: Ack) -> bytes:
@@ -148,7 +148,11 @@ class Wire:
             t0 = env.origin_ns
             before = OffsetEstimate(int(v[0]), int(v[1]), int(v[2]), t0 + int(v[3]))
             after = OffsetEstimate(int(v[4]), int(v[5]), int(v[6]), t0 + int(v[7]))
-            return End(env.seq, env.step, t0, OffsetBracket(before, after, int(v[8])), int(v[9]))
+            bound = int(v[10])
+            if bound < 0:
+                raise EnvelopeError("value", f"a clock bound of {bound} ns")
+            return End(env.seq, env.step, t0, OffsetBracket(before, after, int(v[8]), bound),
+                       int(v[9]))
         received = int(v[0])
         figures = v[3:] if received else (math.nan,) * 3
         return Ack(received, int(v[1]), int(v[2]), *figures)

@@ -28,6 +28,17 @@ BAD = [
     (["--site", "vehicle", "--broker", NOWHERE, "--emulate", "const:40"], f"broker {NOWHERE}:"),
     (["/nonexistent/lab.toml", "--site", "battery"], "does not exist"),
     (["--site", "battery", "--broker", NOWHERE, "--out", "/proc/netcheck"], "/proc/netcheck"),
+    (["--site", "vehicle", "--clock", "system", "--broker", NOWHERE],
+     "--clock system needs --clock-bound-ms B"),
+    (["--site", "vehicle", "--clock-bound-ms", "1", "--broker", NOWHERE],
+     "--clock-bound-ms: only with --clock system"),
+    (["--site", "vehicle", "--clock", "system", "--clock-bound-ms", "-1", "--broker", NOWHERE],
+     "--clock-bound-ms: must be a positive number"),
+    (["--site", "vehicle", "--clock", "system", "--clock-bound-ms", "nan", "--broker", NOWHERE],
+     "--clock-bound-ms: must be a positive number"),
+    (["--site", "battery", "--clock", "system", "--broker", NOWHERE],
+     "--clock system: for the probing end (vehicle)"),
+    (["--site", "vehicle", "--clock", "ntp", "--broker", NOWHERE], "invalid choice: 'ntp'"),
 ]
 
 

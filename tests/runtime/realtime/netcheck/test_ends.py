@@ -13,6 +13,7 @@ import pytest
 from idhil.runtime.broker.mosquitto import free_port
 from idhil.runtime.links.udp_plane import UdpPlane
 from idhil.runtime.realtime.netcheck.ends import MeasureEnd, NetcheckError, ProbeEnd, ProbePlan
+from idhil.runtime.realtime.netcheck.trace import table
 from idhil.runtime.realtime.netcheck.wire import Wire
 
 WIRE = Wire.of("lab", "P_batt_des")
@@ -123,3 +124,22 @@ def test_the_measuring_end_gives_up_on_a_sender_that_never_comes(run):
 
     with pytest.raises(NetcheckError, match=r"nothing from the vehicle end within 0\.2 s"):
         run(alone())
+
+
+def test_with_system_clocks_the_offset_is_zero_within_the_bound_and_the_table_says_so(run):
+    """One host, one clock: `--clock system` with a 1 ms bound measures the emulated delay
+    with no offset taken off, and says the bound beside the mean only when it matters."""
+    plan = ProbePlan("P_batt_des", "P_batt", "battery", STEPS, 0.01,
+                     delay_ms=np.full(STEPS, 20.0), lost=np.zeros(STEPS, bool), wait_s=5.0,
+                     pings=8, clock_bound_ns=1_000_000)
+    probed, m = run(netcheck(plan, udp_ports()))
+    s = m.summary()
+    c = s["clock_offset"]
+    assert c["clock"] == "system" and c["offset_ms"] == 0.0 and c["error_ms"] == 1.0
+    assert probed.end.offset.system_bound_ns == 1_000_000  # it travelled in the end message
+    assert abs(s["delay_ms"]["mean"] - 20.0) < 3.0
+    assert "may be off" not in table(s)  # 1 ms is within a tenth of 20 ms
+    wide = replace(m, offset=replace(m.offset, system_bound_ns=5_000_000))
+    mean_line = table(wide.summary()).splitlines()[1]
+    assert mean_line.startswith("one-way delay  mean") and "may be off by up to +-5.00" in \
+        mean_line

@@ -2,6 +2,7 @@
 anything that is not this netcheck's is refused with the drop reason a counter keeps."""
 
 import math
+from dataclasses import replace
 
 import pytest
 from hypothesis import given
@@ -44,6 +45,8 @@ def test_ping_end_and_ack_round_trip():
                            OffsetEstimate(-1_230_001, 598_765, 31, NOW + 60_300_000_000), 701_234)
     end = End(6000, 10_000_000, NOW, offset, emulated_lost=12)
     assert read(WIRE.end(end)) == end
+    system = End(6000, 10_000_000, NOW, replace(offset, system_bound_ns=250_000))
+    assert read(WIRE.end(system)).offset.system_bound_ns == 250_000  # --clock system's bound
     ack = Ack(5988, 12, 3, 70.25, 101.5, 9.75)
     assert read(WIRE.ack(ack)) == ack
 
