@@ -4,6 +4,7 @@ own."""
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 from idhil.bridges.errors import DeviceRefused, FrameError
@@ -85,6 +86,24 @@ def parse_error_entry(where: str, text: str) -> ScpiErrorEntry:
     except ValueError:
         raise FrameError(where, f"error code {code_text!r} is not an integer") from None
     return ScpiErrorEntry(code, rest[1:-1])
+
+
+_ENTRY = re.compile(r'\s*([+-]?\d+)\s*,\s*"([^"]*)"\s*(,|$)')
+
+
+def parse_error_list(where: str, text: str) -> list[ScpiErrorEntry]:
+    """SYST:ERR:ALL?'s answer, every queued entry in one line (SCPI 1999 vol. 2, 21.8.5:
+    `-113,"Undefined header",-222,"Data out of range"`; `0,"No error"` when the queue was
+    empty) -> its entries, oldest first (FrameError if not a list of such entries)."""
+    out, pos, more = [], 0, True
+    while more:
+        m = _ENTRY.match(text, pos)
+        if m is None:
+            raise FrameError(where, f'expected <code>,"<text>"[,...] from SYST:ERR:ALL?, got '
+                             f"{text[:80]!r}")
+        out.append(ScpiErrorEntry(int(m.group(1)), m.group(2)))
+        pos, more = m.end(), bool(m.group(3))
+    return out
 
 
 class ScpiDeviceError(DeviceRefused):

@@ -44,6 +44,7 @@ class ScpiClient:
         self._dirty = False
         self.flushed_bytes = 0
         self.timeouts = 0
+        self.has_error_all: bool | None = None  # SYST:ERR:ALL? answered; None: not tried yet
 
     async def connect(self) -> None:
         await self._link.get()
@@ -108,7 +109,26 @@ class ScpiClient:
                     misshapen = exc
 
     async def errors(self, timeout_s: float) -> list[se.ScpiErrorEntry]:
-        """Drain the instrument's error queue (SYST:ERR? until 0)."""
+        """Drain the instrument's error queue, oldest entry first: in one round trip with
+        SYST:ERR:ALL? where the instrument has it, else SYST:ERR? until 0. An instrument
+        without ALL? answers nothing and queues -113 for it, found on the first try: that
+        entry is left out and SYST:ERR? is used from then on."""
+        if self.has_error_all is not False:
+            try:
+                (text,) = await self._query(":SYST:ERR:ALL?", 1, timeout_s)
+            except LinkTimeout:
+                if self.has_error_all:  # it answered before: this is a real timeout
+                    raise
+                self.has_error_all = False
+                drained = await self._drain_errors(timeout_s)
+                if drained and drained[-1].code == se.UNDEFINED_HEADER:
+                    drained.pop()  # the -113 our ALL? caused
+                return drained
+            self.has_error_all = True
+            return [e for e in se.parse_error_list(self.url, text) if e.code != se.NO_ERROR]
+        return await self._drain_errors(timeout_s)
+
+    async def _drain_errors(self, timeout_s: float) -> list[se.ScpiErrorEntry]:
         out: list[se.ScpiErrorEntry] = []
         for _ in range(MAX_ERRORS_DRAINED):
             (text,) = await self._query(":SYST:ERR?", 1, timeout_s)

@@ -129,6 +129,7 @@ class CyclerScpi:
             ("*WAI", lambda c, ln: None),
             ("SYSTem:ERRor[:NEXT]?", lambda c, ln: ln.session.pop_error().format()),
             ("SYSTem:ERRor:COUNt?", lambda c, ln: sn.format_integer(len(ln.session.errors))),
+            ("SYSTem:ERRor:ALL?", lambda c, ln: ln.session.pop_all_errors()),
             ("SYSTem:VERSion?", lambda c, ln: SCPI_VERSION),
             ("SYSTem:REMote", self._remote),
             ("SYSTem:LOCal", self._local),

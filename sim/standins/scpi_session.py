@@ -66,6 +66,14 @@ class ScpiSession(IoSession):
     def pop_error(self) -> se.ScpiErrorEntry:
         return self.errors.popleft() if self.errors else se.ScpiErrorEntry.standard(se.NO_ERROR)
 
+    def pop_all_errors(self) -> str:
+        """SYST:ERR:ALL? (SCPI 1999 vol. 2, 21.8.5): every queued entry, oldest first, in one
+        comma-separated line, and the queue emptied; `0,"No error"` when it was empty."""
+        entries = [self.pop_error()]
+        while self.errors:
+            entries.append(self.errors.popleft())
+        return ",".join(e.format() for e in entries)
+
     def read_esr(self) -> int:
         value, self.esr = self.esr, 0
         return value

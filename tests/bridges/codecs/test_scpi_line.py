@@ -116,3 +116,15 @@ def test_header_patterns_match_short_and_long_forms_and_skip_optional_nodes():
     assert HeaderPattern("*IDN?").matches(("*IDN",), query=True)
     with pytest.raises(ValueError):
         HeaderPattern("[SOURce:CURR")
+
+
+def test_syst_err_all_answers_parse_into_entries_oldest_first():
+    from idhil.bridges.codecs.scpi_errors import parse_error_list
+
+    got = parse_error_list("x", '-113,"Undefined header;FOO",-222,"Data out of range"')
+    assert [(e.code, e.text) for e in got] == [(-113, "Undefined header;FOO"),
+                                               (-222, "Data out of range")]
+    assert [e.code for e in parse_error_list("x", '0,"No error"')] == [0]
+    for bad in ("", '-113,"Undefined header",', "-113,Undefined", '1,"a" 2,"b"'):
+        with pytest.raises(FrameError):
+            parse_error_list("x", bad)

@@ -301,3 +301,49 @@ def test_a_refused_supervisory_query_is_explained_by_the_instruments_own_error(r
             await client.close()
 
     run(main())
+
+
+def test_the_error_queue_is_drained_in_one_round_trip_with_syst_err_all(run):
+    async def main():
+        async with await start_standin("cycler", ["tcp://127.0.0.1:0"], FAST) as s:
+            client = ScpiClient(driver_url(s))
+            await client.send(":SYST:BOGUS 1")
+            await client.send(":SOUR:CURR 5")  # not in remote mode: a settings conflict
+            entries = await client.errors(0.5)
+            assert [e.code for e in entries] == [-113, -221]
+            assert client.has_error_all is True
+            assert await client.errors(0.5) == []  # emptied
+            await client.close()
+
+    run(main())
+
+
+async def _old_instrument(reader, writer) -> None:
+    """An instrument from before SYST:ERR:ALL?: it answers SYST:ERR? only, and queues -113
+    (answering nothing) for any other query, as IEEE 488.2 has it."""
+    queue = [(-222, "Data out of range")]
+    while line := await reader.readline():
+        header = line.decode().strip().upper()
+        if header in (":SYST:ERR?", "SYST:ERR?"):
+            code, text = queue.pop(0) if queue else (0, "No error")
+            writer.write(f'{code},"{text}"\n'.encode())
+            await writer.drain()
+        else:
+            queue.append((-113, "Undefined header"))
+
+
+def test_an_instrument_without_syst_err_all_is_drained_one_entry_at_a_time(run):
+    import asyncio
+
+    async def main():
+        server = await asyncio.start_server(_old_instrument, "127.0.0.1", 0)
+        port = server.sockets[0].getsockname()[1]
+        async with server:
+            client = ScpiClient(f"tcp://127.0.0.1:{port}")
+            # its own -222 comes back; the -113 our SYST:ERR:ALL? caused is left out
+            assert [e.code for e in await client.errors(0.2)] == [-222]
+            assert client.has_error_all is False
+            assert await client.errors(0.2) == []  # SYST:ERR? from now on, no timeout
+            await client.close()
+
+    run(main())

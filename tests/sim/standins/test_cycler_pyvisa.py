@@ -64,6 +64,10 @@ def session(inst: Any) -> dict[str, Any]:
     inst.timeout = 2000
     out["unknown_error"] = inst.query("SYST:ERR?")
     out["esr_after"] = int(inst.query("*ESR?"))
+    inst.write("SYST:BOGUS")
+    inst.write("SOUR:CURR 9999")
+    out["all"] = inst.query("SYST:ERR:ALL?")  # both queued errors in one line
+    out["all_after"] = inst.query("SYST:ERR:ALL?")
     inst.write("OUTP OFF;:SYST:LOC")
     return out
 
@@ -83,3 +87,7 @@ def test_pyvisa_talks_to_the_stand_in_as_to_an_instrument(run, listen):
     assert out["unknown"] == pyvisa.constants.StatusCode.error_timeout
     assert out["unknown_error"].startswith('-113,"Undefined header')
     assert out["esr_after"] == 32  # CME
+    entries = out["all"].split(',"')
+    assert out["all"].startswith('-113,"Undefined header') and len(entries) == 3, out["all"]
+    assert ',-222,"Data out of range' in out["all"]
+    assert out["all_after"] == '0,"No error"'
