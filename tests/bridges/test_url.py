@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
 from idhil.bridges.errors import UrlError
@@ -93,3 +95,26 @@ def test_other_visa_resources_are_refused_naming_what_to_write(resource, problem
     with pytest.raises(UrlError, match=problem) as e:
         parse_url(resource)
     assert str(e.value).startswith(resource)
+
+
+@pytest.mark.parametrize(("resource", "problem"), [
+    ("TCPIP::h::x::SOCKET", "port x out of range"),
+    ("FOO0::1::INSTR", "not a VISA resource string: Could not parse FOO0::1::INSTR: unknown"),
+    ("TCPIP::::SOCKET", "host_address part is mandatory"),
+])
+def test_what_pyvisas_parser_refuses_is_said_in_its_words(resource, problem):
+    with pytest.raises(UrlError, match=re.escape(problem)):
+        parse_url(resource)
+
+
+@pytest.mark.parametrize("resource", ["TCPIP0::10.0.0.30::5025::SOCKET",
+                                      "ASRL/dev/ttyUSB0::INSTR"])
+def test_idhil_reads_a_resource_as_pyvisa_itself_parses_it(resource):
+    from pyvisa import rname
+
+    r = rname.parse_resource_name(resource)
+    u = parse_url(resource)
+    if isinstance(r, rname.TCPIPSocket):
+        assert u.host_port() == (r.host_address, int(r.port))
+    else:
+        assert serial_target(u)[0] == r.board
