@@ -228,6 +228,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="time axis of t: run (k dt from the run's first step, default), "
                      "cycle (the drive cycle's time: window start + k dt) or absolute (the "
                      "wall instant of each step, from the run's recorded start)")
+    exp.add_argument("--window", type=_window, metavar="T0:T1",
+                     help="the steps whose drive-cycle time lies in [T0, T1) s alone (the "
+                     "cycle's time, as campaign --window takes it)")
     return parser
 
 

@@ -223,6 +223,7 @@ def export(args: argparse.Namespace) -> int:
     from idhil.runtime.campaign.export import export_campaign
 
     out = Path(args.out) if args.out else None
-    for path in export_campaign(Path(args.dir), args.format, out, args.iteration, args.time):
+    for path in export_campaign(Path(args.dir), args.format, out, args.iteration, args.time,
+                                args.window):
         print(path)
     return 0

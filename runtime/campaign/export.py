@@ -2,10 +2,12 @@
 
 Each recorded run (`iter-NNN/coupling.npz`, and the zero-delay `reference.npz`) becomes
 `<out>/iter-NNN.<ext>` (`reference.<ext>`) in the format of `records.export`; `--iteration N`
-exports run N alone; `--time run|cycle|absolute` chooses the time axis. The campaign's frozen
-config gives the step of archives written before the time base was recorded, the window and
-t0, and goes into every file; its summaries say which runs were aborted and when each run
-started (`start_ns`, `start_clock`; the reference is aligned with run 0).
+exports run N alone; `--time run|cycle|absolute` chooses the time axis; `--window T0:T1`
+(s of the drive cycle, as `campaign --window` takes it) keeps those steps alone. The
+campaign's frozen config gives the step of archives written before the time base was
+recorded, the window and t0, and goes into every file; its summaries say which runs were
+aborted and when each run started (`start_ns`, `start_clock`; the reference is aligned with
+run 0).
 
 Refused with one line (ExportError, CampaignError), before any file is written: a folder that
 is not a campaign, `--out` naming a file, a run the campaign says is complete whose
@@ -49,10 +51,11 @@ def recorded_runs(root: Path) -> dict[int, Path]:
 
 def export_campaign(
     root: Path, fmt: str, out: Path | None = None, iteration: int | None = None,
-    axis: str = "run",
+    axis: str = "run", window: tuple[float, float] | None = None,
 ) -> list[Path]:
     """Write the runs of campaign folder `root` in `fmt` into `out` (default <root>/export)
-    on time axis `axis`; returns the files written. CampaignError for a folder that is not a
+    on time axis `axis`, the steps of `window` (s of the drive cycle) alone if given;
+    returns the files written. CampaignError for a folder that is not a
     campaign or lacks the iteration asked for, ExportError for an unknown format or axis, an
     `out` that is a file, a missing or unreadable record."""
     if fmt not in FORMATS:
@@ -92,7 +95,8 @@ def export_campaign(
             archive = read_archive(path)
         except ArchiveError as exc:
             raise ExportError(str(exc)) from None
-        made.append((label, run_channels(archive, cfg.run.dt_s, meta, timing, config_text)))
+        made.append((label, run_channels(archive, cfg.run.dt_s, meta, timing, config_text,
+                                         window)))
     return _write_all(made, out, fmt)
 
 

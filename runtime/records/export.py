@@ -37,7 +37,7 @@ from __future__ import annotations
 import csv
 import json
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, Literal
@@ -114,10 +114,13 @@ class RunChannels:
 
 
 def run_channels(archive: RunArchive, dt: float, meta: Mapping[str, object],
-                 timing: Timing | None = None, config: str = "") -> RunChannels:
+                 timing: Timing | None = None, config: str = "",
+                 window: tuple[float, float] | None = None) -> RunChannels:
     """The channel groups of a record read back from coupling.npz, on `timing`'s axis; `dt`
-    (s) gives the time base of archives written before it was recorded. ExportError for the
-    `absolute` axis of a run whose start instant was not recorded."""
+    (s) gives the time base of archives written before it was recorded; `window` [s, on the
+    drive cycle's time, as `campaign --window`] keeps the steps in [T0, T1) alone. ExportError
+    for the `absolute` axis of a run whose start instant was not recorded, or a window that
+    holds none of the run's steps."""
     timing = timing or Timing()
     groups = [_site_group(name, archive) for name, _ in sorted(archive.sites.items())]
     coupling = []
@@ -132,6 +135,9 @@ def run_channels(archive: RunArchive, dt: float, meta: Mapping[str, object],
     n = len(groups[0].channels[0].values) if groups[0].channels else 0
     t = np.asarray(archive.t if archive.t is not None else time_base(n, dt), float)
     about = {**meta, "time_axis": timing.axis, "t0_s": timing.t0_s}
+    if window is not None:
+        t, groups = _cut(t, groups, timing.t0_s, window, str(meta.get("run", "?")))
+        about["export_window_s"] = list(window)
     if timing.start_ns is not None:
         about["start"] = _iso(timing.start_ns)
         about["start_ns"] = timing.start_ns
@@ -145,6 +151,21 @@ def run_channels(archive: RunArchive, dt: float, meta: Mapping[str, object],
         t_ns = timing.start_ns + np.round(t * 1e9).astype(np.int64)
         return RunChannels(t_ns / 1e9, tuple(groups), about, timing, config, t_ns)
     return RunChannels(t, tuple(groups), about, timing, config)
+
+
+def _cut(t: np.ndarray, groups: list[Group], t0: float, window: tuple[float, float],
+         run: str) -> tuple[np.ndarray, list[Group]]:
+    """The steps whose drive-cycle time t0 + t lies in [T0, T1), of t and of every channel."""
+    cycle = t + t0
+    keep = np.flatnonzero((cycle >= window[0] - 1e-9) & (cycle < window[1] - 1e-9))
+    if keep.size == 0:
+        have = f"{cycle[0]:g}:{cycle[-1]:g}" if cycle.size else "none"
+        raise ExportError(f"--window {window[0]:g}:{window[1]:g}: no step of run {run} lies "
+                          f"there (it covers {have} s of the cycle)")
+    part = slice(int(keep[0]), int(keep[-1]) + 1)
+    cut = [replace(g, channels=tuple(replace(c, values=c.values[part]) for c in g.channels))
+           for g in groups]
+    return t[part], cut
 
 
 def _iso(ns: int) -> str:
@@ -224,7 +245,9 @@ def _write_mdf(run: RunChannels, path: Path) -> list[Path]:
     if run.timing.start_ns is not None:
         # MDF's absolute time is the header's start plus the master channel: the start
         # instant less the master's first value makes it each step's wall instant.
-        first = float(run.t[0]) if run.t.size and run.timing.axis == "cycle" else 0.0
+        # (The master's value at step 0, not at its first sample: an export window starts
+        # later, and its first sample's instant is the start plus its own k dt.)
+        first = run.timing.t0_s if run.timing.axis == "cycle" else 0.0
         mdf.header.start_time = datetime.fromtimestamp(
             (run.timing.start_ns - round(first * 1e9)) / 1e9, UTC)
     t = run.t if run.t_ns is None else (run.t_ns - run.timing.start_ns) / 1e9

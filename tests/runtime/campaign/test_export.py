@@ -281,3 +281,29 @@ def test_a_damaged_record_or_an_out_that_is_a_file_is_one_line_and_nothing_writt
     assert problem in err and err.count("\n") == 1 and "Traceback" not in err, err
     assert not (copy / "out").is_dir()
 
+
+
+def test_an_export_window_keeps_its_steps_on_every_axis_and_their_instants(campaign, capsys):
+    root = campaign[0]
+    out = root / "window"
+    start = start_of(root, 1)
+    for fmt, axis in (("parquet", "cycle"), ("csv", "absolute"), ("mdf", "cycle")):
+        assert export(root, fmt, "--iteration", "1", "--time", axis, "--window", "105:107",
+                      "--out", str(out / axis)) == 0
+    table = pq.read_table(out / "cycle" / "iter-001.parquet")
+    t = table.column("t").to_numpy()
+    assert t.size == 200 and t[0] == pytest.approx(105.0) and t[-1] == pytest.approx(106.99)
+    whole = read_archive(root / "iter-001" / "coupling.npz").sites["vehicle"].signal("v")
+    np.testing.assert_array_equal(table.column("vehicle.v").to_numpy(), whole[500:700])
+    assert json.loads(table.schema.metadata[b"idhil"])["export_window_s"] == [105.0, 107.0]
+    with (out / "absolute" / "iter-001.csv").open(newline="") as f:
+        first = list(csv.reader(f))[2]
+    assert float(first[0]) == pytest.approx((start + 500 * 10_000_000) / 1e9, abs=1e-6)
+    with MDF(out / "cycle" / "iter-001.mf4") as mdf:
+        master = mdf.get_master(0)
+        header = mdf.header.start_time.timestamp()
+        assert master[0] == pytest.approx(105.0)
+        assert header + master[0] == pytest.approx(start / 1e9 + 5.0, abs=1e-6)
+    assert export(root, "csv", "--iteration", "1", "--window", "0:10") == 2
+    err = capsys.readouterr().err
+    assert "--window 0:10: no step of run iter-001 lies there (it covers 100:109.99 s" in err
