@@ -267,6 +267,10 @@ class Coordinator:
 
     async def iterate(self, m: int) -> dict[str, Any]:
         camp, cfg = self.camp, self.camp.cfg
+        # What the last run left to write (its records, the verdict appended to the sites'
+        # MCAP files: a copy of each, seconds of CPU for a long run) is done before this run
+        # starts, so it takes no CPU from the sites' real-time steps.
+        await asyncio.to_thread(camp.writer.flush)
         await self._wait_all(lambda s: s in IDLE, cfg.realtime.ready_timeout_s,
                              f"the sites to be ready for run {m}")
         offsets = await self.offsets()
