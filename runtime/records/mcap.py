@@ -57,19 +57,37 @@ import math
 import os
 import struct
 import time
+import zlib
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import Any, BinaryIO, Protocol
 
-from mcap.exceptions import EndOfFile
+from mcap.data_stream import RecordBuilder
+from mcap.exceptions import EndOfFile, McapError
 from mcap.opcode import Opcode
-from mcap.records import Attachment, Footer, Header, McapRecord, Message, Metadata, Schema
+from mcap.reader import make_reader
+from mcap.records import (
+    Attachment,
+    Chunk,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    McapRecord,
+    Message,
+    MessageIndex,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
 from mcap.records import Channel as McapChannel
 from mcap.stream_reader import StreamReader
 from mcap.well_known import MessageEncoding, SchemaEncoding
-from mcap.writer import CompressionType, Writer
+from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 
 from idhil.runtime.records.units import DIMENSIONLESS, lookup
 
@@ -461,34 +479,148 @@ def append_event(path: Path, log_time_ns: int, kind: str, cause: str, source: st
                  metadata: tuple[str, dict[str, str]] | None = None, **fields: Any) -> None:
     """Append a foxglove.Log event (and a metadata record) to a file another process wrote
     and closed, e.g. the run's verdict once the coordinator has decided it. MCAP has no
-    append: the file is copied record by record (schemas, channels, messages, metadata and
-    attachments; a killed writer's file up to its last whole record) into a new one that ends
-    with the event, written beside it and renamed over it, so a reader never sees half of
-    it. The event goes on the file's foxglove.Log channel (added as "/events" if it has none).
-    """
+    append. A finished file keeps its data section byte for byte: the new records follow it
+    in a chunk of their own, and the summary is the old one with them added (`_append_tail`,
+    milliseconds). A file without a summary (its writer was killed) or without a foxglove.Log
+    channel is copied record by record, up to its last whole record, into a new one that ends
+    with the event (`_copy`, seconds for a long run). Either is written beside the file and
+    renamed over it, so a reader never sees half of it."""
     path = Path(path)
+    sec, nsec = divmod(max(0, log_time_ns), 1_000_000_000)
+    message = {"timestamp": {"sec": sec, "nsec": nsec}, "level": event_level(kind),
+               "message": f"{kind}: {cause}", "name": source, "file": "", "line": 0,
+               "kind": kind, "cause": cause, **fields}
+    data = json.dumps(_finite(message), separators=(",", ":"), default=_jsonable).encode()
     tmp = path.with_name(path.name + ".tmp")
     try:
-        with open(tmp, "wb") as f:
-            w = Writer(f, compression=CompressionType.ZSTD, enable_crcs=True)
-            events = _copy(path, w)
-            if events is None:
-                events = w.register_channel(
-                    "/events", MessageEncoding.JSON,
-                    w.register_schema("foxglove.Log", SchemaEncoding.JSONSchema,
-                                      _schema_bytes(events_channel(""))))
-            sec, nsec = divmod(max(0, log_time_ns), 1_000_000_000)
-            message = {"timestamp": {"sec": sec, "nsec": nsec}, "level": event_level(kind),
-                       "message": f"{kind}: {cause}", "name": source, "file": "", "line": 0,
-                       "kind": kind, "cause": cause, **fields}
-            data = json.dumps(_finite(message), separators=(",", ":"), default=_jsonable)
-            w.add_message(events, log_time_ns, data.encode(), log_time_ns)
-            if metadata is not None:
-                w.add_metadata(metadata[0], metadata[1])
-            w.finish()
+        with open(path, "rb") as src, open(tmp, "wb") as f:
+            if not _append_tail(src, f, log_time_ns, data, metadata):
+                f.seek(0)
+                f.truncate()
+                _append_copy(path, f, log_time_ns, data, metadata)
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def _append_copy(path: Path, f: BinaryIO, log_time_ns: int, data: bytes,
+                 metadata: tuple[str, dict[str, str]] | None) -> None:
+    w = Writer(f, compression=CompressionType.ZSTD, enable_crcs=True)
+    events = _copy(path, w)
+    if events is None:
+        events = w.register_channel(
+            "/events", MessageEncoding.JSON,
+            w.register_schema("foxglove.Log", SchemaEncoding.JSONSchema,
+                              _schema_bytes(events_channel(""))))
+    w.add_message(events, log_time_ns, data, log_time_ns)
+    if metadata is not None:
+        w.add_metadata(metadata[0], metadata[1])
+    w.finish()
+
+
+_FOOTER_LEN = 9 + 8 + 8 + 4  # opcode, length, summary start, summary offset start, crc
+_DATA_END_LEN = 9 + 4
+
+
+def _append_tail(src: BinaryIO, f: BinaryIO, log_time_ns: int, data: bytes,
+                 metadata: tuple[str, dict[str, str]] | None) -> bool:
+    """Write into `f` the finished MCAP `src` with a chunk holding one message (`data`, on
+    its foxglove.Log channel) and a metadata record added after its data section, and its
+    summary rebuilt with them; False (nothing usable written) for a file without a footer,
+    a summary, statistics or a foxglove.Log channel."""
+    size = src.seek(0, io.SEEK_END)
+    if size < _MAGIC_LEN * 2 + _FOOTER_LEN + _DATA_END_LEN:
+        return False
+    src.seek(size - _MAGIC_LEN - _FOOTER_LEN)
+    tail = src.read(_FOOTER_LEN)
+    if tail[0] != Opcode.FOOTER:
+        return False
+    summary_start = struct.unpack_from("<Q", tail, 9)[0]
+    data_end = summary_start - _DATA_END_LEN
+    if summary_start == 0 or data_end < _MAGIC_LEN:
+        return False
+    src.seek(data_end)
+    if src.read(1)[0] != Opcode.DATA_END:
+        return False
+    src.seek(0)
+    try:
+        summary = make_reader(src).get_summary()
+    except (McapError, ValueError, struct.error):
+        return False
+    logs = [c.id for c in (summary.channels.values() if summary else ())
+            if summary.schemas.get(c.schema_id) is not None
+            and summary.schemas[c.schema_id].name == "foxglove.Log"]
+    if summary is None or summary.statistics is None or not logs:
+        return False
+    channel = logs[0]
+    src.seek(0)
+    _copy_bytes(src, f, data_end)
+
+    st = summary.statistics
+    body = RecordBuilder()
+    Message(channel, log_time_ns, data, log_time_ns,
+            st.channel_message_counts.get(channel, 0) + 1).write(body)
+    chunk_data = body.end()
+    tail_records = RecordBuilder()
+    Chunk("", chunk_data, log_time_ns, log_time_ns, zlib.crc32(chunk_data),
+          len(chunk_data)).write(tail_records)
+    chunk_length = tail_records.count
+    MessageIndex(channel, [(log_time_ns, 0)]).write(tail_records)
+    index_length = tail_records.count - chunk_length
+    chunk_index = ChunkIndex(chunk_length, data_end, "", len(chunk_data), log_time_ns,
+                             index_length, {channel: data_end + chunk_length}, log_time_ns,
+                             len(chunk_data))
+    metadata_indexes = list(summary.metadata_indexes)
+    if metadata is not None:
+        start = tail_records.count
+        Metadata(metadata[0], metadata[1]).write(tail_records)
+        metadata_indexes.append(MetadataIndex(data_end + start, tail_records.count - start,
+                                              metadata[0]))
+    DataEnd(0).write(tail_records)  # 0: the data section's CRC is not given
+    f.write(tail_records.end())
+
+    counts = dict(st.channel_message_counts)
+    counts[channel] = counts.get(channel, 0) + 1
+    stats = Statistics(
+        attachment_count=st.attachment_count, channel_count=st.channel_count,
+        channel_message_counts=counts, chunk_count=st.chunk_count + 1,
+        message_count=st.message_count + 1,
+        message_end_time=max(st.message_end_time, log_time_ns),
+        message_start_time=(min(st.message_start_time, log_time_ns) if st.message_count
+                            else log_time_ns),
+        metadata_count=st.metadata_count + (metadata is not None),
+        schema_count=st.schema_count)
+    groups = [(Opcode.SCHEMA, list(summary.schemas.values())),
+              (Opcode.CHANNEL, list(summary.channels.values())),
+              (Opcode.STATISTICS, [stats]),
+              (Opcode.CHUNK_INDEX, [*summary.chunk_indexes, chunk_index]),
+              (Opcode.ATTACHMENT_INDEX, list(summary.attachment_indexes)),
+              (Opcode.METADATA_INDEX, metadata_indexes)]
+    new_start = f.tell()
+    out = RecordBuilder()
+    offsets = []
+    for opcode, records in groups:
+        begin = out.count
+        for r in records:
+            r.write(out)
+        if records:
+            offsets.append(SummaryOffset(opcode, new_start + begin, out.count - begin))
+    offset_start = new_start + out.count
+    for o in offsets:
+        o.write(out)
+    Footer(new_start, offset_start, 0).write(out)  # 0: the summary's CRC is not given
+    f.write(out.end())
+    f.write(MCAP0_MAGIC)
+    return True
+
+
+def _copy_bytes(src: BinaryIO, f: BinaryIO, n: int) -> None:
+    while n > 0:
+        block = src.read(min(n, 1 << 20))
+        if not block:
+            raise ValueError("file ended early")
+        f.write(block)
+        n -= len(block)
 
 
 def _copy(path: Path, w: Writer) -> int | None:
