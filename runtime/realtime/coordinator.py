@@ -293,7 +293,6 @@ class Coordinator:
             resync.cancel()
         wall = time.perf_counter() - t0
         record = self._record(m, reason)
-        self._verdict_to_records(m, record.reason)
         summary = camp.finish(m, record, wall)
         history.append(await self.offsets(patience=2))
         realtime = {
@@ -305,6 +304,9 @@ class Coordinator:
             "refused_messages": self.refused.as_dict(),
             "schedules": {k: {"emulated_lost": int(v.lost.sum())} for k, v in schedules.items()},
         }
+        # The sites whose records came by now (realtime.json lists the same): a record
+        # that comes after the run was judged still closed its file first.
+        self._verdict_to_records(m, record.reason)
         if camp.persist:
             camp.writer.submit(write_json, camp.iter_dir(m) / "realtime.json", realtime)
         for s in SITES:

@@ -113,23 +113,30 @@ def test_every_message_of_every_site_mcap_is_valid_against_its_channels_schema(l
 def test_every_site_mcap_ends_with_the_verdict_and_carries_the_config_and_version(
         local_campaign):
     root, _ = local_campaign
-    # Whatever the coordinator decided (a loaded machine may abort a run), each file says it.
+    # Whatever the coordinator decided (a loaded machine may abort a run), each file says it:
+    # every file whose site sent its record (it had closed the file); a site that vanished
+    # mid-run keeps its file as it left it.
     reason = json.loads((root / "iter-002" / "summary.json").read_text())["reason"]
+    came = json.loads((root / "iter-002" / "realtime.json").read_text())["sites"]
+    assert came, "no site's record came"
     for site in ("vehicle", "engine", "battery"):
         with (root / "iter-002" / f"{site}.mcap").open("rb") as f:
             reader = make_reader(f)
             messages = list(reader.iter_messages(log_time_order=False))
             meta = {md.name: md.metadata for md in reader.iter_metadata()}
             (config,) = (a for a in reader.iter_attachments() if a.name == "campaign.toml")
+        assert meta["idhil"]["idhil_version"] == version("idhil")
+        assert config.media_type == "application/toml"
+        assert tomllib.loads(config.data.decode())["campaign"]["name"] == "case-study"
+        if site not in came:
+            assert "idhil.verdict" not in meta
+            continue
         schema, channel, last = messages[-1]
         log = json.loads(last.data)
         assert channel.topic == f"/{site}/events" and schema.name == "foxglove.Log"
         assert log["kind"] == outcome(reason) and reason in log["message"]
         assert meta["idhil.verdict"]["learned_from"] == str(not reason).lower()
         assert ("run 2 learned from" in log["message"]) == (not reason)
-        assert meta["idhil"]["idhil_version"] == version("idhil")
-        assert config.media_type == "application/toml"
-        assert tomllib.loads(config.data.decode())["campaign"]["name"] == "case-study"
 
 
 def test_a_realtime_run_records_its_time_base_and_units_and_exports_to_mdf4(local_campaign,
