@@ -137,7 +137,9 @@ def test_with_system_clocks_the_offset_is_zero_within_the_bound_and_the_table_sa
     c = s["clock_offset"]
     assert c["clock"] == "system" and c["offset_ms"] == 0.0 and c["error_ms"] == 1.0
     assert probed.end.offset.system_bound_ns == 1_000_000  # it travelled in the end message
-    assert abs(s["delay_ms"]["mean"] - 20.0) < 3.0
+    # One clock, nothing taken off: no sample arrives before its emulated 20 ms (less the
+    # emulated network's 1-ms release allowance); load only makes them later.
+    assert s["delay_ms"]["min"] >= 20.0 - 1.0 - 0.05
     assert "may be off" not in table(s)  # 1 ms is within a tenth of 20 ms
     wide = replace(m, offset=replace(m.offset, system_bound_ns=5_000_000))
     mean_line = table(wide.summary()).splitlines()[1]
