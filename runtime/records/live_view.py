@@ -12,9 +12,9 @@ than the SDK's global one. It speaks Foxglove's WebSocket protocol under the sub
 older name of the same protocol, "foxglove.websocket.v1", is refused with HTTP 400 by the SDK
 before idhil sees it (docs/live-view.md lists which viewers offer which). Foxglove opens it
 with "Open connection" -> Foxglove WebSocket -> ws://HOST:PORT. A message costs the step loop
-about 1 us while nobody watches and 20-35 us once a client subscribes (bench/live.py), hence
-`realtime.live_every`. Nothing the live view does can end a run: a failure to log is counted
-and logged once.
+little while nobody watches and much more once a client subscribes (bench/live.py,
+docs/decisions.md#live-every), hence `realtime.live_every`. Nothing the live view does can end
+a run: a failure to log is counted and logged once.
 """
 
 from __future__ import annotations
