@@ -14,7 +14,10 @@ nav:
   - Operator guide: operator-guide.md
   - Method: method.md
   - FMU vehicles: fmu.md
+  - FMU units and the predictor: fmu-units.md
   - Exports: exports.md
+  - Live view: live-view.md
+  - netcheck clocks: netcheck.md
   - Models: models.md
   - Configuration reference: configuration.md
   - Architecture: architecture.md

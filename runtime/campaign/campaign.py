@@ -26,6 +26,7 @@ variation did. The conditions go into the run record (`meta["rig"]`) and summary
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import time
@@ -59,9 +60,12 @@ from idhil.runtime.links import corrections
 from idhil.runtime.links.spec import LinkSpec
 from idhil.runtime.records import npz
 from idhil.runtime.records.background_writer import BackgroundWriter, DiscardingWriter
+from idhil.runtime.records.provenance import START_LOCKSTEP
 from idhil.runtime.records.run_record import RunRecord
 from idhil.runtime.records.verdict import VerdictRules, verdict
 from idhil.runtime.sites.case_study import CaseStudy, build, link_ranges
+
+log = logging.getLogger(__name__)
 
 STATE_VERSION = 2  # 2: sealed (campaign.integrity)
 
@@ -118,6 +122,7 @@ class Campaign:
         if root.exists() and any(root.iterdir()):
             raise CampaignError(f"{root} already holds a campaign; use --resume or another --out")
         camp = cls._assemble(cfg, root)  # fails on a bad cycle before anything is written
+        camp._say_predictor_notes()
         root.mkdir(parents=True, exist_ok=True)
         (root / "campaign.toml").write_text(config_mod.dumps(cfg), encoding="utf-8")
         camp._save_state()
@@ -149,7 +154,13 @@ class Campaign:
             raise CampaignError(f"{root / 'state.json'}: not a campaign state: {exc}") from None
         if camp.summaries:
             camp._load_learners(camp.iter_dir(len(camp.summaries) - 1) / "learner.npz")
+        camp._say_predictor_notes()
         return camp
+
+    def _say_predictor_notes(self) -> None:
+        """One line per link whose configured predictor cannot run (case_study)."""
+        for key, text in self.case.predictor_notes():
+            log.warning("%s: %s", key, text)
 
     def _load_learners(self, path: Path) -> None:
         try:
@@ -269,11 +280,15 @@ class Campaign:
         case = case or self.case_for(m)
         predictors = case.predictors()
         u = corrections.for_run(case.links, schedules, applied, predictors)
+        started_ns = time.time_ns()
         t0 = time.perf_counter()
         record = lockstep.run(
             case.sites, case.links, schedules, u, case.noise(m), index=m,
             seed=self.cfg.run.seed, stale_steps=self.cfg.run.stale_steps, predictors=predictors,
         )
+        # Step 0's wall instant, for exports: a lockstep run has no real-time start, only the
+        # moment it began stepping (simulated time then runs faster than the wall clock).
+        record.meta["summary"] = {"start_ns": started_ns, "start_clock": START_LOCKSTEP}
         return record, time.perf_counter() - t0
 
     def prepare(self, m: int) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -301,6 +316,7 @@ class Campaign:
             self.writer.submit(_unlink, self.iter_dir(m - 1) / "reference.npz")
         summary = self._measure(m, record, ref, wall)
         summary.update(record.meta.get("summary", {}))
+        summary["t0_s"] = self.case.window[0]  # the drive-cycle time of step 0, for exports
         summary["rig"] = record.meta["rig"]
         before = {s: len(st.events) for s, st in self.states.items()}
         summary["convergence"] = {} if record.aborted else self._learn(
