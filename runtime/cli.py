@@ -15,11 +15,8 @@ from pathlib import Path
 from typing import NoReturn
 
 from idhil.bridges.transports.lean_can import spare_can_from_asammdf
-from idhil.runtime.config import schema as config_mod
 from idhil.runtime.config.names import LAWS
 from idhil.runtime.config.toml import ConfigError
-from idhil.sim.cycle import CycleError
-from idhil.sim.network import NetworkSpecError
 
 # Commands whose processes talk to rigs and never export: they start without asammdf.
 RIG_COMMANDS = ("run", "standin", "check", "estop")
@@ -29,17 +26,22 @@ OS_ERRORS: tuple[type[Exception], ...] = (
 )
 
 
-def _user_errors() -> tuple[type[Exception], ...]:
-    """What bad input raises. Imported only when something went wrong, so that a command
-    that needs little (`idhil estop`) does not pay for the learning stack at start."""
-    from idhil.ilc.metric import MetricError
-    from idhil.runtime.broker.mosquitto import BrokerError
-    from idhil.runtime.broker.secure import SecureError
-    from idhil.runtime.campaign.campaign import CampaignError
-    from idhil.runtime.records.export import ExportError
+# Where the other errors of bad input live: (module, class).
+USER_ERRORS = (
+    ("idhil.ilc.metric", "MetricError"), ("idhil.runtime.broker.mosquitto", "BrokerError"),
+    ("idhil.runtime.broker.secure", "SecureError"),
+    ("idhil.runtime.campaign.campaign", "CampaignError"),
+    ("idhil.runtime.records.export", "ExportError"), ("idhil.sim.cycle", "CycleError"),
+    ("idhil.sim.network", "NetworkSpecError"),
+)
 
-    return (ConfigError, CycleError, NetworkSpecError, CampaignError, MetricError, *OS_ERRORS,
-            BrokerError, SecureError, ExportError)
+
+def _user_errors() -> tuple[type[Exception], ...]:
+    """What bad input raises. Only from modules already loaded (one not loaded raised
+    nothing), so that a command that needs little (`idhil estop`) says why it failed without
+    loading the learning stack first."""
+    loaded = [getattr(sys.modules[m], name) for m, name in USER_ERRORS if m in sys.modules]
+    return (ConfigError, *OS_ERRORS, *loaded)
 
 
 class UsageError(Exception):
@@ -262,6 +264,7 @@ def _one_line(exc: BaseException) -> str:
 
 def _dispatch(args: argparse.Namespace) -> int:
     if args.command == "config":
+        from idhil.runtime.config import schema as config_mod
         from idhil.runtime.config.commented import dumps_commented
 
         sys.stdout.write(dumps_commented(config_mod.default()))

@@ -10,11 +10,9 @@ from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from idhil.runtime.config import schema as config_mod
-from idhil.runtime.config.schema import Config
-
 if TYPE_CHECKING:  # the campaign stack (scipy, matplotlib) loads only for the commands using it
     from idhil.runtime.campaign.campaign import Campaign
+    from idhil.runtime.config.schema import Config
 
 
 def required_broker(args: argparse.Namespace, cfg: Config) -> str:
@@ -64,6 +62,7 @@ def run_campaign(camp: Campaign, iterations: int, as_json: bool) -> int:
 
 def demo(iterations: int, out: Path, as_json: bool) -> int:
     from idhil.runtime.campaign.campaign import Campaign
+    from idhil.runtime.config import schema as config_mod
 
     cfg = config_mod.default()
     root = fresh_folder(out, "demo")
@@ -78,6 +77,7 @@ RESUME_FIXED = ("seed", "cycle", "window", "delay", "delay_trace", "loss", "law"
 
 def campaign(args: argparse.Namespace) -> int:
     from idhil.runtime.campaign.campaign import Campaign, CampaignError
+    from idhil.runtime.config import schema as config_mod
 
     if args.resume:
         ignored = [f"--{k.replace('_', '-')}" for k in RESUME_FIXED
@@ -143,6 +143,7 @@ def run_realtime_campaign(camp: Campaign, iterations: int, args: argparse.Namesp
 
 
 def run_site(args: argparse.Namespace) -> int:
+    from idhil.runtime.config import schema as config_mod
     from idhil.runtime.realtime.site_process import main
 
     cfg = config_mod.load(args.config)
@@ -173,50 +174,100 @@ def report(folder: Path) -> int:
 
 
 def estop(args: argparse.Namespace) -> int:
-    """Publish an emergency stop on the campaign's e-stop topic (QoS 1), or, with --clear,
-    clear a latched one (a control command only the operator may publish)."""
+    """Press the emergency stop: a retained message on the campaign's e-stop topic of this
+    principal (QoS 1), so every site latches, one that reconnects or starts later too. With
+    --clear, clear what is latched: each press's retained message removed, then a clear
+    naming it (realtime.latch); the broker lets only the operator and the e-stop button do
+    either. Imports only the broker client and the config's dataclasses (no plant model):
+    the press must be quick to start."""
     import asyncio
+    import secrets
     import socket as _socket
 
     from idhil.runtime.broker import topics
     from idhil.runtime.broker.client import diagnose, make_client, tls_handshake
+    from idhil.runtime.config.access import read_access
     from idhil.runtime.config.broker_url import broker_address
+    from idhil.runtime.config.names import SITES
+    from idhil.runtime.config.toml import ConfigError
 
-    cfg = config_mod.load(args.config)
-    broker = required_broker(args, cfg)
-    campaign = args.campaign or cfg.campaign.name
-    by = f"{cfg.realtime.username or 'operator'}@{_socket.gethostname()}"
-    if args.clear:
-        topic, msg = topics.clear(campaign), json.dumps({"by": by})
-    else:
-        # The topic names who raises it: the e-stop button's own principal on a secured broker
-        # (the ACL lets it write only its own), the operator on a private one.
-        topic = topics.estop(campaign, cfg.realtime.username or "operator")
-        msg = json.dumps({"by": by, "reason": args.reason, "t_ns": time.time_ns()})
+    name, access = read_access(args.config)
+    broker = args.broker or access.broker
+    if not broker:
+        raise ConfigError("no broker: give --broker mqtt://HOST:PORT or set realtime.broker")
+    tls = broker_address(broker)[2]  # ConfigError (exit 2) for a URL that names no broker
+    campaign = args.campaign or name
+    principal = access.username or "operator"
+    if principal in SITES and tls and access.cert_file:
+        # On a broker of `secure init` the certificate is the client id: connecting with the
+        # site's would take that site's session off the broker.
+        raise ConfigError(
+            f"estop: this config holds the {principal} site's certificate; pressing with it "
+            f"would take the {principal} site's session off the broker. Use the e-stop "
+            "button's config (estop/estop.toml of `idhil secure init`)")
+    by = f"{principal}@{_socket.gethostname()}"
+    press = secrets.token_hex(8)
+    identifier = f"idhil-{campaign}-estop-{press}"  # never a site's or the coordinator's
 
-    async def send() -> str:
+    async def send(client: object) -> str:
+        if args.clear:
+            return await clear_latched(client, campaign, by)
+        msg = json.dumps({"by": by, "reason": args.reason, "t_ns": time.time_ns(), "id": press})
+        await client.publish(topics.estop(campaign, principal), msg, qos=1,  # type: ignore
+                             retain=True)
+        return f"emergency stop sent for campaign {campaign} (press {press})"
+
+    async def connect_and_send() -> tuple[str, str]:
         try:
-            if broker_address(broker)[2]:
+            if tls:
                 # A refused certificate shows at once in a bare handshake; paho would wait
                 # for a CONNACK that never comes (broker.client.diagnose).
-                await tls_handshake(broker, cfg.realtime, ESTOP_TIMEOUT_S)
+                await tls_handshake(broker, access, ESTOP_TIMEOUT_S)
             async with asyncio.timeout(ESTOP_TIMEOUT_S), make_client(
-                    broker, f"idhil-estop-{time.time_ns()}", cfg.realtime) as c:
-                await c.publish(topic, msg, qos=1)
+                    broker, identifier, access) as c:
+                return await send(c), ""
         except ConnectionError as exc:
-            return str(exc)
+            return "", str(exc)
         except Exception as exc:  # whatever failed, the operator must read why in one line
-            return await diagnose(broker, cfg.realtime, exc)
-        return ""
+            return "", await diagnose(broker, access, exc)
 
-    failed = asyncio.run(send())
+    said, failed = asyncio.run(connect_and_send())
     if failed:
         from idhil.runtime.broker.mosquitto import BrokerError
 
         raise BrokerError(f"the emergency stop did not reach the broker at {broker}: {failed}")
-    what = "emergency stop cleared" if args.clear else "emergency stop sent"
-    print(f"{what} for campaign {campaign}", file=sys.stderr)
+    print(said, file=sys.stderr)
     return 0
+
+
+ESTOP_GATHER_S = 0.5  # how long `estop --clear` listens for the retained presses
+
+
+async def clear_latched(client: object, campaign: str, by: str) -> str:
+    """Clear every press latched on the broker for `campaign`; returns the line to print."""
+    import asyncio
+    import contextlib
+
+    from idhil.runtime.broker import topics
+    from idhil.runtime.realtime import messages
+    from idhil.runtime.realtime.latch import clearing
+
+    presses = []
+    await client.subscribe(topics.estop(campaign), qos=1)  # type: ignore[attr-defined]
+    with contextlib.suppress(TimeoutError):
+        async with asyncio.timeout(ESTOP_GATHER_S):
+            async for message in client.messages:  # type: ignore[attr-defined]
+                payload = message.payload if isinstance(message.payload, bytes) else b""
+                if not payload:
+                    continue
+                with contextlib.suppress(messages.MessageError):
+                    presses.append(messages.estop(payload, message.topic.value.rsplit("/")[-1]))
+    if not presses:
+        return f"no emergency stop latched for campaign {campaign}"
+    for topic, payload, retain in clearing(campaign, presses, by):
+        await client.publish(topic, payload, qos=1, retain=retain)  # type: ignore
+    names = ", ".join(f"{s.press} by {s.principal}" for s in presses)
+    return f"emergency stop cleared for campaign {campaign} ({names})"
 
 
 def export(args: argparse.Namespace) -> int:

@@ -48,8 +48,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal
-from scipy.linalg import expm
 
 from idhil.sim.table import UniformTable
 
@@ -80,6 +78,8 @@ class DynoParams:
         the step: the closed loop is (2 zeta w_n s + w_n^2) / (s^2 + 2 zeta w_n s + w_n^2),
         whose zero lifts the response above that of a plain second-order system
         (e^-2 = 13.5 % at zeta = 1)."""
+        from scipy import signal  # here, not at the top: loading a config needs no scipy
+
         wn = 2.0 * math.pi * self.speed_loop_hz
         z = self.speed_loop_damping
         t = np.linspace(0.0, 20.0 / wn, 4001)
@@ -101,6 +101,8 @@ class Dynamometer:
     """The test bed's exact per-period update for one control period dt (module docstring)."""
 
     def __init__(self, p: DynoParams, dt: float, full_load: UniformTable) -> None:
+        from scipy.linalg import expm  # lazily: `idhil estop` loads DynoParams, not the model
+
         self.params, self.dt, self.full_load = p, dt, full_load
         j, je = p.inertia_kg_m2, p.engine_inertia_kg_m2
         self.kp, self.ki = p.gains()

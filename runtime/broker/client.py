@@ -12,12 +12,19 @@ import logging
 import socket
 import ssl
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import aiomqtt
 from aiomqtt.exceptions import MqttConnectError
 
+from idhil.runtime.config.access import BrokerAccess
 from idhil.runtime.config.broker_url import broker_address
-from idhil.runtime.config.schema import RealtimeConfig
+
+if TYPE_CHECKING:
+    from idhil.runtime.config.schema import RealtimeConfig
+
+    # Either the lean access keys (`idhil estop`) or the whole [realtime] section.
+    Access = BrokerAccess | RealtimeConfig
 
 
 class _ConnectionNoise(logging.Filter):
@@ -38,11 +45,11 @@ def _logger() -> logging.Logger:
 def make_client(
     url: str,
     identifier: str,
-    rt: RealtimeConfig | None = None,
+    rt: Access | None = None,
     will: aiomqtt.Will | None = None,
 ) -> aiomqtt.Client:
     host, port, tls = broker_address(url)
-    rt = rt or RealtimeConfig()
+    rt = rt or BrokerAccess()
     password = None
     if rt.password_file:
         password = Path(rt.password_file).read_text(encoding="utf-8").strip()
@@ -61,7 +68,7 @@ def make_client(
     )
 
 
-def tls_context(rt: RealtimeConfig) -> ssl.SSLContext:
+def tls_context(rt: Access) -> ssl.SSLContext:
     """The broker's CA to trust, and our certificate (our identity on a secured broker)."""
     ctx = ssl.create_default_context(cafile=rt.ca_file or None)
     if rt.cert_file:
@@ -69,7 +76,7 @@ def tls_context(rt: RealtimeConfig) -> ssl.SSLContext:
     return ctx
 
 
-async def tls_handshake(url: str, rt: RealtimeConfig, timeout_s: float = 5.0) -> str:
+async def tls_handshake(url: str, rt: Access, timeout_s: float = 5.0) -> str:
     """Check, without an MQTT CONNECT, that a TLS broker trusts us: TCP, the TLS handshake,
     then a short wait for the alert a broker sends when it refuses our certificate (TLS 1.3
     sends it after the handshake). No CONNECT, because on a broker that binds the client id
@@ -128,7 +135,7 @@ def why_not_connected(exc: BaseException) -> str:
     return text[:200] or type(exc).__name__
 
 
-async def diagnose(url: str, rt: RealtimeConfig, exc: BaseException) -> str:
+async def diagnose(url: str, rt: Access, exc: BaseException) -> str:
     """Why a connection failed, in one line. paho does not notice a TLS broker refusing our
     certificate after the handshake (TLS 1.3) and waits for a CONNACK that never comes; a
     fresh handshake shows the broker's alert."""

@@ -30,7 +30,6 @@ import argparse
 import datetime as dt
 import ipaddress
 import os
-import pwd
 import re
 import secrets
 import stat
@@ -43,13 +42,11 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-from idhil.runtime.broker import topics
-from idhil.runtime.config.names import LINK_ROUTES, SITES
+from idhil.runtime.broker.acl import ESTOP, OPERATOR, PRINCIPALS, acl_text
+from idhil.runtime.broker.mosquitto import BROKER_USER, broker_owner
+from idhil.runtime.config.names import SITES
 
-OPERATOR = "operator"
-ESTOP = "estop"  # the operator's emergency-stop button
-PRINCIPALS = (*SITES, OPERATOR, ESTOP)
-BROKER_USER = "mosquitto"  # whom mosquitto drops to when started as root (its `user` default)
+__all__ = ["ESTOP", "OPERATOR", "PRINCIPALS", "acl_text", "init", "secure_command"]
 
 CA_DAYS = 3650
 LEAF_DAYS = 825  # the longest leaf lifetime common TLS stacks accept without complaint
@@ -99,52 +96,6 @@ class SecureLayout:
     principals: dict[str, PrincipalFiles]
 
 
-def sent_signals(site: str) -> tuple[str, ...]:
-    """Coupling signals `site` publishes (from the case study's link routes)."""
-    return tuple(sig for sig, (src, _values, _dst) in LINK_ROUTES.items() if src == site)
-
-
-def received_signals(site: str) -> tuple[str, ...]:
-    """Coupling signals `site` subscribes to."""
-    return tuple(sig for sig, (_src, _values, dst) in LINK_ROUTES.items() if dst == site)
-
-
-def acl_text(campaign: str = "+") -> str:
-    """The mosquitto ACL: per user (a certificate's common name), what it may write and read;
-    everything else is denied.
-
-    A site writes its own data signals, status (also its last will, which mosquitto checks
-    against the ACL at CONNECT), pong, record, progress and its own e-stop topic (its
-    supervisor); it reads the data it receives, control, its own package, every e-stop and the
-    clear. Only the operator writes control and packages; it reads status, pong, record,
-    progress and e-stops of every site, and raises and clears e-stops. The e-stop button
-    writes its own e-stop and the clear.
-    """
-    def t(*parts: str) -> str:
-        return "/".join((topics.ROOT, campaign, *parts))
-
-    lines = [
-        "# Written by `idhil secure init`. Only the topics listed are accessible; the lines",
-        "# before the first `user` apply to anonymous clients, and there are none.",
-    ]
-    for site in SITES:
-        lines += ["", f"user {site}"]
-        lines += [f"topic write {t('data', sig)}" for sig in sent_signals(site)]
-        lines += [f"topic write {t(kind, site)}"
-                  for kind in ("status", "pong", "record", "progress", "estop")]
-        lines += [f"topic read {t('data', sig)}" for sig in received_signals(site)]
-        lines += [f"topic read {t('control')}", f"topic read {t('package', site)}",
-                  f"topic read {t('estop', '+')}", f"topic read {t('clear')}"]
-    lines += ["", f"user {OPERATOR}",
-              f"topic write {t('control')}", f"topic write {t('package', '+')}",
-              f"topic write {t('estop', OPERATOR)}", f"topic readwrite {t('clear')}"]
-    lines += [f"topic read {t(kind, '+')}"
-              for kind in ("status", "pong", "record", "progress", "estop")]
-    lines += ["", f"user {ESTOP}", f"topic write {t('estop', ESTOP)}",
-              f"topic write {t('clear')}", f"topic read {t('status', '+')}"]
-    return "\n".join(lines) + "\n"
-
-
 def mosquitto_conf_text(layout: SecureLayout, bind: str) -> str:
     """One TLS listener; credentials and a CA-signed client certificate both required."""
     return "\n".join([
@@ -192,7 +143,7 @@ def init(
     hosts = _check_hosts(hosts)
     _check_bind(bind)
     root = _check_destination(dir, force)
-    owner = _broker_owner()
+    owner = broker_owner()
     if owner is not None:
         _check_reachable(root, owner)
     layout = _plan(root, campaign, hosts, port)
@@ -364,23 +315,6 @@ def _is_ip(text: str) -> bool:
 
 def _url_host(host: str) -> str:
     return f"[{host}]" if ":" in host else host
-
-
-def _broker_owner() -> tuple[int, int] | None:
-    """(uid, gid) that the broker's files must belong to, or None to keep them ours.
-
-    Started as root, mosquitto drops to the user `mosquitto` before it reads its key and ACL
-    (2.0.11 exits when it cannot open them). So when root runs this, broker/ is handed to that
-    user, and its secrets stay 0600. Run as anyone else, mosquitto
-    runs as that same user and nothing needs handing over.
-    """
-    if os.geteuid() != 0:
-        return None
-    try:
-        entry = pwd.getpwnam(BROKER_USER)
-    except KeyError:
-        return None
-    return entry.pw_uid, entry.pw_gid
 
 
 def _check_reachable(root: Path, owner: tuple[int, int]) -> None:

@@ -5,7 +5,10 @@
     idhil/<campaign>/estop/<principal>     emergency stop (JSON); the topic names who raised it:
                                            a site's own supervisor, the operator or the e-stop
                                            button, each allowed only its own by the broker's ACL
-    idhil/<campaign>/clear                 an operator clears a latched emergency stop (JSON)
+                                           retained: the latch lives on the broker
+    idhil/<campaign>/clear                 an operator clears a latched press (JSON, names it)
+    idhil/<campaign>/lease                 retained claim of the coordinator holding the
+                                           campaign (JSON); its last will empties it
     idhil/<campaign>/status/<site>         retained site status (JSON); last will: "gone"
     idhil/<campaign>/pong/<site>           clock-offset replies (JSON)
     idhil/<campaign>/package/<site>        what a site needs for a run: feedforward, delays (npz)
@@ -34,6 +37,10 @@ def estop(campaign: str, principal: str = "+") -> str:
 
 def clear(campaign: str) -> str:
     return f"{ROOT}/{campaign}/clear"
+
+
+def lease(campaign: str) -> str:
+    return f"{ROOT}/{campaign}/lease"
 
 
 def status(campaign: str, site: str) -> str:

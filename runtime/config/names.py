@@ -4,6 +4,7 @@ coordinator all read them here."""
 
 from __future__ import annotations
 
+DEFAULT_CAMPAIGN = "case-study"  # campaign.name when a config names none
 SITES = ("vehicle", "engine", "battery")  # the case study's sites (paper Fig. 3)
 SIGNALS = ("P_batt_des", "P_eng_dmd", "P_gen", "P_batt")
 # Each coupling signal: (sending site, values carried (the first is the signal), receiver).

@@ -7,15 +7,15 @@ its unit (`_w`, `_s`, `_nm`, `_rad_s`, `_ms`, ...).
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import tomli_w
 
-from idhil.runtime.config.names import SIGNALS
-from idhil.runtime.config.toml import ConfigError, from_table, to_table
+from idhil.runtime.config.access import BrokerAccess
+from idhil.runtime.config.names import DEFAULT_CAMPAIGN, SIGNALS
+from idhil.runtime.config.toml import ConfigError, from_table, read_toml, to_table
 from idhil.sim.battery_cell import CellParams
 from idhil.sim.driver import DriverParams
 from idhil.sim.electric_machine import MachineParams, generator_default, traction_motor_default
@@ -321,7 +321,7 @@ class IlcConfig:
 
 
 @dataclass(frozen=True)
-class RealtimeConfig:
+class RealtimeConfig(BrokerAccess):
     """Real-time runs: broker, clock, records. Credentials are file paths (`idhil secure
     init` writes them); secrets are read from the files and never logged or recorded.
 
@@ -373,12 +373,7 @@ class RealtimeConfig:
             (bench/live.py).
     """
 
-    broker: str = ""
-    username: str = ""
-    password_file: str = ""
-    ca_file: str = ""
-    cert_file: str = ""
-    key_file: str = ""
+    # broker, username, password_file, ca_file, cert_file, key_file: from BrokerAccess
     udp_key_file: str = ""
     data_plane: str = "mqtt"
     udp_ports: dict[str, int] = field(default_factory=dict)
@@ -513,7 +508,7 @@ class CampaignConfig:
         out: folder campaigns are written into. Default: runs.
     """
 
-    name: str = "case-study"
+    name: str = DEFAULT_CAMPAIGN
     iterations: int = 15
     out: str = "runs"
 
@@ -614,14 +609,7 @@ def load(path: str | Path | None) -> Config:
             raise ConfigError(f"no built-in config '{name}' (one of {', '.join(presets())})")
         path = PRESETS / f"{name}.toml"
     p = Path(path)
-    try:
-        table = tomllib.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"config file {p} does not exist") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"config file {p} cannot be read: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"config file {p} is not valid TOML: {exc}") from None
+    table = read_toml(p)
     return parse(table, str(p))
 
 

@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import tomllib
 import types
 import typing
+from pathlib import Path
 from typing import Any, TypeVar
 
 T = TypeVar("T")
@@ -20,6 +22,20 @@ T = TypeVar("T")
 
 class ConfigError(ValueError):
     """A configuration value that cannot be used; the message starts with the dotted key."""
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """The table of a TOML file; ConfigError naming the file if it is missing, unreadable or
+    not TOML."""
+    p = Path(path)
+    try:
+        return tomllib.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"config file {p} does not exist") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"config file {p} cannot be read: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"config file {p} is not valid TOML: {exc}") from None
 
 
 def from_table(cls: type[T], table: dict[str, Any], base: T | None = None, path: str = "") -> T:

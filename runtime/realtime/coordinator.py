@@ -23,15 +23,27 @@ During a run the coordinator keeps one line on stderr with the sites' progress
 
 An emergency stop latches: the run under way is aborted and no run is armed until the
 operator clears it (typing `clear` at the prompt, or `idhil estop --clear`) and every site
-reports ready again. Typing `a` + Enter during a run aborts that run; `q` stops the campaign.
+reports ready again.
+
+One master: the coordinator holds a lease on its campaign, a retained claim on
+`idhil/<campaign>/lease` with its session id, renewed every LEASE_RENEW_S; its last will
+clears it, so it expires when the holder dies. A second coordinator finds the claim and
+stops at once with one line naming the holder (CampaignError, exit 2); of two that claim at
+the same moment, the earlier claim holds. Each coordinator connects with a client id of its
+own session, so two never take each other's broker session.
+
+Typing `a` + Enter during a run aborts that run; `q` stops the campaign.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import json
 import logging
+import os
+import secrets
 import socket
 import time
 from collections.abc import Callable
@@ -44,13 +56,15 @@ import aiomqtt
 from idhil.bridges.backoff import Backoff
 from idhil.runtime.broker import topics
 from idhil.runtime.broker.client import diagnose, make_client
+from idhil.runtime.broker.credentials import Credentials
 from idhil.runtime.campaign.campaign import Campaign, CampaignError, Progress, write_json
 from idhil.runtime.clocks import clock_sync
 from idhil.runtime.config.names import SITES
-from idhil.runtime.config.schema import dumps
+from idhil.runtime.config.schema import Config, RealtimeConfig, dumps
 from idhil.runtime.links.envelope import DropCounter
 from idhil.runtime.links.schedule import LinkSchedule
 from idhil.runtime.realtime import messages, run_plan
+from idhil.runtime.realtime.latch import Latch, clearing
 from idhil.runtime.realtime.operator import Operator
 from idhil.runtime.realtime.progress import ProgressLine
 from idhil.runtime.records.assemble import assemble
@@ -64,6 +78,8 @@ LIVE = ("ready", "done", "aborted", "armed", "running", "error", "estopped")
 IDLE = ("ready", "done", "aborted")
 SESSION_BACKOFF = Backoff(initial_s=0.2, factor=2.0, max_s=5.0)
 RESYNC_S = 10.0  # clock offsets are re-estimated this often during a run
+LEASE_RENEW_S = 2.0  # the claim is published again this often (it also repairs a lost one)
+LEASE_SETTLE_S = 0.3  # after subscribing: the retained claim (and a rival's) has come by then
 
 
 @dataclass
@@ -75,14 +91,27 @@ class Coordinator:
     results: dict[tuple[str, int], SiteResult] = field(default_factory=dict)
     pongs: asyncio.Queue = field(default_factory=asyncio.Queue)
     changed: asyncio.Event = field(default_factory=asyncio.Event)
-    estop: messages.Estop | None = None  # latched until cleared
+    latch: Latch = field(default_factory=Latch)  # e-stop presses, latched until cleared
+    session: str = field(default_factory=lambda: secrets.token_hex(6))
+    lease: messages.Lease | None = None  # our claim, once made
+    rival: messages.Lease | None = None  # a claim of another session that holds over ours
     refused: DropCounter = field(default_factory=DropCounter)
     last_error: str = ""  # why the broker connection failed last
     progress_line: ProgressLine = field(default_factory=ProgressLine)
+    access: RealtimeConfig | None = None  # broker credentials, if not the config's own
 
     @property
     def name(self) -> str:
         return self.camp.cfg.campaign.name
+
+    @property
+    def _access(self) -> RealtimeConfig:
+        return self.access or self.camp.cfg.realtime
+
+    @property
+    def estop(self) -> messages.Estop | None:
+        """The latest e-stop press not yet cleared, or None."""
+        return self.latch.latest
 
     async def main(self, iterations: int, progress: Callable[[Progress], None] | None) -> None:
         self.connected = asyncio.Event()
@@ -91,12 +120,14 @@ class Coordinator:
         self.operator.start()
         try:
             await self._wait_connected(30.0)
+            await self._claim()
             await self._wait_all(lambda s: s in LIVE, self.camp.cfg.realtime.ready_timeout_s,
                                  "sites to come up")
             self.camp.ensure_reference()
             total = iterations + 1
             while self.camp.next_index < total:
                 m = self.camp.next_index
+                self._check_lease()  # a rival whose claim holds over ours: we are not master
                 if not await self._cleared():
                     break
                 if not await self.operator.confirm(m, total):
@@ -109,6 +140,7 @@ class Coordinator:
                     progress(Progress(summary, total))
         finally:
             self.camp.writer.flush()
+            await self.release()
             link.cancel()
 
     # -- the e-stop latch ------------------------------------------------------------------
@@ -126,8 +158,10 @@ class Coordinator:
             if not await self.operator.clear_estop(detail):
                 self.operator.say("campaign stopped by the operator")
                 return False
-            await self.publish(topics.clear(self.name), json.dumps(
-                {"by": f"operator@{socket.gethostname()}"}), qos=1)
+            by = f"operator@{socket.gethostname()}"
+            for topic, payload, retain in clearing(self.name, list(self.latch.presses.values()),
+                                                   by):
+                await self.publish(topic, payload, qos=1, retain=retain)
             await self._wait_for(lambda: self.estop is None and not self._sites_estopped(),
                                  timeout_s=10.0)
         return True
@@ -152,19 +186,21 @@ class Coordinator:
         under way when the broker goes is aborted, see _await_run)."""
         waits = SESSION_BACKOFF.forever()
         while True:
-            client = make_client(self.broker, f"idhil-{self.name}-coordinator",
-                                 self.camp.cfg.realtime)
+            # Our own session's client id, and a will that gives the campaign up if we die.
+            will = aiomqtt.Will(topics.lease(self.name), b"", qos=1, retain=True)
+            client = make_client(self.broker, f"idhil-{self.name}-coordinator-{self.session}",
+                                 self._access, will)
             try:
                 async with client:
                     self.client = client
-                    for t in ("status/+", "pong/+", "record/+", "estop/+", "clear"):
+                    for t in ("status/+", "pong/+", "record/+", "estop/+", "clear", "lease"):
                         await client.subscribe(f"{topics.ROOT}/{self.name}/{t}", qos=1)
                     await client.subscribe(topics.progress(self.name, "+"), qos=0)
                     self.connected.set()
                     waits = SESSION_BACKOFF.forever()
                     await self._read(client)
             except aiomqtt.MqttError as exc:
-                self.last_error = await diagnose(self.broker, self.camp.cfg.realtime, exc)
+                self.last_error = await diagnose(self.broker, self._access, exc)
                 if self.connected.is_set():
                     log.warning("broker connection lost (%s); reconnecting", self.last_error)
                 self.connected.clear()
@@ -189,11 +225,17 @@ class Coordinator:
         site = topic.value.rsplit("/", 1)[-1]
         c = self.name
         if topic.matches(topics.estop(c)):
-            self.estop = messages.estop(payload, site)
-            log.warning("emergency stop by %s (%s): %s", site, self.estop.by, self.estop.reason)
+            if not payload:
+                return  # a cleared press's retained message removed (realtime.latch)
+            stop = messages.estop(payload, site)
+            self.latch.press(stop)
+            log.warning("emergency stop by %s (%s): %s", site, stop.by, stop.reason)
         elif topic.matches(topics.clear(c)):
-            log.warning("emergency stop cleared by %s", messages.clear(payload).by)
-            self.estop = None
+            clear = messages.clear(payload)
+            self.latch.clear(clear)
+            log.warning("emergency stop (press %s) cleared by %s", clear.press, clear.by)
+        elif topic.matches(topics.lease(c)):
+            self._on_lease(messages.lease(payload))
         elif topic.matches(topics.status(c, "+")) and site in SITES:
             self.status[site] = messages.status(payload)
         elif topic.matches(topics.progress(c, "+")) and site in SITES:
@@ -206,6 +248,59 @@ class Coordinator:
                 raise messages.MessageError("record", f"{site}'s topic carries {result.site}")
             self.results[(site, result.iteration)] = result
 
+    # -- the lease: one coordinator per campaign --------------------------------------------
+
+    def _on_lease(self, claim: messages.Lease | None) -> None:
+        if claim is None or claim.session == self.session:
+            return
+        if self.lease is None or claim.wins_over(self.lease):
+            self.rival = claim
+        else:
+            # A rival that lost: ours is put back at once (its claim overwrote it).
+            self._renew_now.set()
+
+    async def _claim(self) -> None:
+        """Take the campaign's lease, or raise CampaignError naming who holds it."""
+        self._renew_now = asyncio.Event()
+        await asyncio.sleep(LEASE_SETTLE_S)  # a retained claim comes right after SUBACK
+        self._check_lease()
+        now = time.time_ns()
+        self.lease = messages.Lease(self.session, socket.gethostname(), os.getpid(), now, now)
+        await self._publish_lease()
+        await asyncio.sleep(LEASE_SETTLE_S)  # a claim made at the same moment shows now
+        self._check_lease()
+        self._renewal = asyncio.create_task(self._renew())
+
+    def _check_lease(self) -> None:
+        if self.rival is not None:
+            r = self.rival
+            raise CampaignError(
+                f"campaign {self.name} is held by {r.holder()}, since "
+                f"{time.strftime('%H:%M:%S', time.localtime(r.since_ns / 1e9))}; "
+                "stop that coordinator first")
+
+    async def _publish_lease(self) -> None:
+        assert self.lease is not None
+        self.lease = dataclasses.replace(self.lease, renewed_ns=time.time_ns())
+        await self.publish(topics.lease(self.name), json.dumps(dataclasses.asdict(self.lease)),
+                           qos=1, retain=True)
+
+    async def _renew(self) -> None:
+        while True:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._renew_now.wait(), LEASE_RENEW_S)
+            self._renew_now.clear()
+            await self._publish_lease()
+
+    async def release(self) -> None:
+        """Give the lease up (a clean exit; a dead coordinator's last will does it)."""
+        renewal = getattr(self, "_renewal", None)
+        if renewal is not None:
+            renewal.cancel()
+        if self.lease is not None and self.rival is None and self.connected.is_set():
+            with contextlib.suppress(aiomqtt.MqttError):
+                await self.client.publish(topics.lease(self.name), b"", qos=1, retain=True)
+
     async def _wait_connected(self, timeout_s: float) -> None:
         try:
             await asyncio.wait_for(self.connected.wait(), timeout_s)
@@ -213,12 +308,13 @@ class Coordinator:
             why = self.last_error or "no answer"
             raise CampaignError(f"cannot reach the broker at {self.broker}: {why}") from None
 
-    async def publish(self, topic: str, payload: bytes | str, qos: int = 0) -> None:
+    async def publish(self, topic: str, payload: bytes | str, qos: int = 0,
+                      retain: bool = False) -> None:
         """Publish, waiting out a reconnect if the broker is away."""
         for _ in range(100):
             await self._wait_connected(60.0)
             try:
-                await self.client.publish(topic, payload, qos=qos)
+                await self.client.publish(topic, payload, qos=qos, retain=retain)
                 return
             except aiomqtt.MqttError:
                 await asyncio.sleep(0.2)
@@ -426,22 +522,44 @@ class Coordinator:
 async def run_realtime(camp: Campaign, broker: str | None, auto: bool, iterations: int,
                        progress: Callable[[Progress], None] | None,
                        config_path: Path | None = None, live_port: int | None = None) -> None:
-    """Run a real-time campaign; without a broker, start a private one and the three sites
-    (with live views on live_port, live_port + 1, ... if given)."""
-    from idhil.runtime.broker.mosquitto import Broker
+    """Run a real-time campaign; without a broker, start a private one, authenticated with
+    credentials made for the campaign (broker.credentials, in <campaign>/.broker), and the
+    three sites (with live views on live_port, live_port + 1, ... if given)."""
+    from idhil.runtime.broker import credentials
+    from idhil.runtime.broker.mosquitto import Broker, free_port
     from idhil.runtime.realtime.site_launcher import SiteLauncher
 
     operator = Operator(auto)
     if broker:
         await Coordinator(camp, broker, operator).main(iterations, progress)
         return
-    with Broker() as b:
+    port = free_port()
+    url = f"mqtt://127.0.0.1:{port}"
+    creds = credentials.make(camp.root / ".broker", camp.cfg.campaign.name, url)
+    with Broker(port=port, auth=creds) as b:
         cfg_file = camp.root / "campaign.toml"
-        with SiteLauncher(cfg_file, b.url, camp.root.parent, live_port=live_port) as sites:
-            for site, url in sites.live_urls(camp.cfg.realtime.live_host).items():
-                operator.say(f"live view of {site}: {url} (Foxglove: Open connection -> "
+        configs = {site: _with_access(camp.cfg, creds, site, camp.root / ".broker")
+                   for site in SITES}
+        with SiteLauncher(cfg_file, b.url, camp.root.parent, live_port=live_port,
+                          configs=configs) as sites:
+            for site, live in sites.live_urls(camp.cfg.realtime.live_host).items():
+                operator.say(f"live view of {site}: {live} (Foxglove: Open connection -> "
                              "Foxglove WebSocket)")
-            await Coordinator(camp, b.url, operator).main(iterations, progress)
+            operator.say(f"e-stop: idhil estop {creds.folder / 'estop.toml'}")
+            access = dataclasses.replace(camp.cfg.realtime, username="operator",
+                                         password_file=str(creds.password_files["operator"]))
+            await Coordinator(camp, b.url, operator, access=access).main(iterations, progress)
+
+
+def _with_access(cfg: Config, creds: Credentials, site: str, folder: Path
+                 ) -> Path:
+    """The campaign's config with `site`'s credentials on the private broker, as a file."""
+    rt = dataclasses.replace(cfg.realtime, username=site,
+                             password_file=str(creds.password_files[site]))
+    path = folder / f"{site}.toml"
+    path.write_text(dumps(dataclasses.replace(cfg, realtime=rt)), encoding="utf-8")
+    path.chmod(0o600)
+    return path
 
 
 async def answer_to(pongs: asyncio.Queue, site: str, ping_id: int, timeout_s: float

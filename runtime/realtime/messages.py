@@ -12,9 +12,16 @@ Nothing else a peer sends can raise: a message is acted on only once it has been
              {"cmd": "offsets", "iteration": int, "offsets_ns": {site: int}}  re-estimated
                                                        during run `iteration` (clock drift)
              {"cmd": "shutdown"}
-    estop    {"by": str, "reason"?: str, "t_ns"?: int}  on estop/<principal>: the topic says
-                                                       who raised it, `by` is for the log
-    clear    {"by": str}                               an operator clears a latched e-stop
+    estop    {"by": str, "reason"?: str, "t_ns"?: int, "id"?: str}  on estop/<principal>,
+                                                       retained (the latch lives on the
+                                                       broker): the topic says who raised it,
+                                                       `by` is for the log, `id` names the
+                                                       press; "" (empty) = a latch removed
+    clear    {"by": str, "press": str}                 an operator clears the latched press
+                                                       `press` (its id)
+    lease    {"session": str, "host": str, "pid": int, "since_ns": int, "renewed_ns": int}
+                                                       retained: the coordinator holding the
+                                                       campaign; "" (empty) = nobody
     status   {"site": str, "state": str, ...}           retained; "" (empty) = gone
     pong     {"id": int, "t1": int, "t2": int, "t3": int}
     progress {"site": str, "iteration": int, "k": int, "steps": int, "late_steps": int,
@@ -62,6 +69,7 @@ class Offsets:
 @dataclass(frozen=True)
 class Clear:
     by: str
+    press: str  # the id of the press it answers
 
 
 @dataclass(frozen=True)
@@ -75,6 +83,28 @@ class Estop:
     by: str
     reason: str
     t_ns: int
+    id: str = ""  # the press; a press without one (an older idhil) is named by topic and time
+
+    @property
+    def press(self) -> str:
+        return self.id or f"{self.principal}:{self.t_ns}"
+
+
+@dataclass(frozen=True)
+class Lease:
+    session: str  # the coordinator's session id (random, one per process)
+    host: str
+    pid: int
+    since_ns: int  # when it claimed the campaign (its wall clock)
+    renewed_ns: int
+
+    def holder(self) -> str:
+        """Who holds it, for the one line a second coordinator exits with."""
+        return f"coordinator session {self.session} on {self.host} (pid {self.pid})"
+
+    def wins_over(self, other: Lease) -> bool:
+        """Of two claims made at once, the earlier one holds (ties: the smaller session)."""
+        return (self.since_ns, self.session) < (other.since_ns, other.session)
 
 
 @dataclass(frozen=True)
@@ -164,13 +194,24 @@ def offsets(obj: dict[str, Any]) -> Offsets:
 
 
 def clear(payload: bytes | str) -> Clear:
-    return Clear(field(json_object(payload), "by", str)[:200])
+    obj = json_object(payload)
+    return Clear(field(obj, "by", str)[:200], field(obj, "press", str)[:100])
 
 
 def estop(payload: bytes | str, principal: str) -> Estop:
     obj = json_object(payload)
     return Estop(principal, field(obj, "by", str)[:200], field(obj, "reason", str, "")[:500],
-                 field(obj, "t_ns", int, 0))
+                 field(obj, "t_ns", int, 0), field(obj, "id", str, "")[:100])
+
+
+def lease(payload: bytes | str) -> Lease | None:
+    """The retained claim on a campaign; None when nobody holds it (an empty payload)."""
+    if not payload:
+        return None
+    obj = json_object(payload)
+    return Lease(field(obj, "session", str)[:100], field(obj, "host", str)[:200],
+                 field(obj, "pid", int), field(obj, "since_ns", int),
+                 field(obj, "renewed_ns", int))
 
 
 def status(payload: bytes | str) -> dict[str, Any]:

@@ -18,6 +18,7 @@ class SiteLauncher:
     sites: tuple[str, ...] = SITES
     procs: dict[str, subprocess.Popen] = field(default_factory=dict)
     live_port: int | None = None  # live views on live_port, live_port + 1, ... in SITES order
+    configs: dict[str, Path] = field(default_factory=dict)  # a site's own config, if not `config`
 
     def live_ports(self) -> dict[str, int]:
         if self.live_port is None:
@@ -28,7 +29,8 @@ class SiteLauncher:
         return {s: f"ws://{host}:{port}" for s, port in self.live_ports().items()}
 
     def command(self, site: str) -> list[str]:
-        cmd = [sys.executable, "-m", "idhil.runtime.cli", "run", str(self.config), "--site", site,
+        config = self.configs.get(site, self.config)
+        cmd = [sys.executable, "-m", "idhil.runtime.cli", "run", str(config), "--site", site,
                "--broker", self.broker, "--out", str(self.out)]
         port = self.live_ports().get(site)
         return cmd if port is None else [*cmd, "--live", str(port)]

@@ -11,15 +11,17 @@ itself with a retained status "ready" and waits for the coordinator:
 - `offsets`: the clock offsets re-estimated during the run under way (its one-way delays
   are corrected with them from then on);
 - `abort`: stop the current run (recorded as aborted);
-- `clear`: an operator clears a latched e-stop;
+- `clear`: an operator clears a latched press of the e-stop (it names the press);
 - `shutdown`: leave.
 
 An e-stop (on the campaign's e-stop topic) is honoured in every phase and latches: the run
 under way ends with the device safe, a device being readied is made safe, and no run is armed
-until an operator clears it. Every message is checked against its schema
-(`realtime.messages`) before it is acted on; one that fails is counted and reported in the
-status, never raised. Whatever ends the process (a signal, a lost broker, an unexpected
-error) ends a run under way with its device in the safe state and the others told.
+until an operator clears it. The press is retained on the broker, so a site that starts or
+reconnects while one is latched comes back latched (realtime.latch). Every message is
+checked against its schema (`realtime.messages`) before it is acted on; one that fails is
+counted and reported in the status, never raised. Whatever ends the process (a signal, a
+lost broker, an unexpected error) ends a run under way with its device in the safe state and
+the others told.
 
 During a run the site publishes its progress about once a second (`realtime.progress`); with
 a live view (`realtime.live_ports`, `--live`) it also streams what it records to Foxglove
@@ -32,6 +34,7 @@ import asyncio
 import contextlib
 import json
 import logging
+import secrets
 import signal
 import time
 from dataclasses import dataclass, replace
@@ -55,6 +58,7 @@ from idhil.runtime.links.netem import RELEASE_ALLOWANCE_NS
 from idhil.runtime.links.scheduler import LoopScheduler
 from idhil.runtime.links.udp_plane import UdpPlane, read_key
 from idhil.runtime.realtime import messages, run_plan
+from idhil.runtime.realtime.latch import Latch
 from idhil.runtime.realtime.progress import publish_progress
 from idhil.runtime.realtime.site_recorder import SiteRecorder
 from idhil.runtime.realtime.site_run import SiteRun
@@ -100,7 +104,7 @@ class SiteProcess:
         self.run_task: asyncio.Task | None = None
         self.client: aiomqtt.Client | None = None
         self.stop = asyncio.Event()
-        self.latched: messages.Estop | None = None  # an e-stop not yet cleared
+        self.latch = Latch()  # the e-stop presses not yet cleared
         self.refused = DropCounter()  # control-plane messages that failed their schema
         self._tasks: set[asyncio.Task] = set()
         self.inbound = [ln.name for ln in build(cfg).links if ln.receiver == site_name]
@@ -159,6 +163,11 @@ class SiteProcess:
         await self.status("gone")
         if isinstance(self.plane, UdpPlane):
             self.plane.close()
+
+    @property
+    def latched(self) -> messages.Estop | None:
+        """The latest press not yet cleared, or None."""
+        return self.latch.latest
 
     def _abort_run(self, reason: str) -> None:
         if self.run is not None:
@@ -230,9 +239,10 @@ class SiteProcess:
 
     async def _on_message(self, topic: aiomqtt.Topic, payload: bytes, arrival: int) -> None:
         if topic.matches(topics.estop(self.campaign)):
-            self.estop(messages.estop(payload, topic.value.rsplit("/", 1)[-1]))
+            if payload:  # empty: a cleared press's retained message removed (latch)
+                self.estop(messages.estop(payload, topic.value.rsplit("/", 1)[-1]))
         elif topic.matches(topics.clear(self.campaign)):
-            await self._clear(messages.clear(payload).by)
+            await self._clear(messages.clear(payload))
         elif topic.matches(topics.control(self.campaign)):
             cmd, obj = messages.control(payload)
             await self._command(cmd, obj, arrival)
@@ -246,8 +256,7 @@ class SiteProcess:
 
     def estop(self, stop: messages.Estop) -> None:
         """Latch the e-stop and end whatever is under way (the run, or the readying)."""
-        first = self.latched is None
-        self.latched = stop
+        first = self.latch.press(stop)
         self.pending_arm = None
         if self.run is not None:
             self.run.estop(f"{stop.by}: {stop.reason}")
@@ -282,16 +291,16 @@ class SiteProcess:
         elif cmd == "shutdown":
             self.stop.set()
 
-    async def _clear(self, by: str) -> None:
-        """An operator cleared the e-stop: arm again (not while a run still winds down)."""
-        if self.latched is None:
+    async def _clear(self, clear: messages.Clear) -> None:
+        """An operator cleared a press: once none is left, arm again (not while a run still
+        winds down). A clear naming a press not latched here is refused (MessageError)."""
+        if not self.latch.clear(clear):
             return
         if self.run_task is not None and not self.run_task.done():
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(asyncio.shield(self.run_task), 15.0)
-        log.warning("emergency stop cleared by %s", by)
-        self.latched = None
-        await self.status("ready", cleared_by=by)
+        log.warning("emergency stop cleared by %s", clear.by)
+        await self.status("ready", cleared_by=clear.by)
 
     async def _arm(self, arm: run_plan.ArmCommand) -> None:
         if self.latched is not None:
@@ -456,11 +465,12 @@ class SiteProcess:
         run = self.run
         if latch and self.client is not None:
             stop = messages.Estop(self.name, f"{self.name} safety supervisor", reason,
-                                  time.time_ns())
-            self.latched = stop
-            with contextlib.suppress(aiomqtt.MqttError):
+                                  time.time_ns(), secrets.token_hex(8))
+            self.latch.press(stop)
+            with contextlib.suppress(aiomqtt.MqttError):  # retained: the latch (realtime.latch)
                 await self.client.publish(topics.estop(self.campaign, self.name), json.dumps(
-                    {"by": stop.by, "reason": reason, "t_ns": stop.t_ns}), qos=1)
+                    {"by": stop.by, "reason": reason, "t_ns": stop.t_ns, "id": stop.id}),
+                    qos=1, retain=True)
         await self.status("aborted", iteration=run.iteration if run else -1, detail=reason)
 
     async def _publish_record(self, result: SiteResult) -> None:

@@ -315,13 +315,30 @@ def test_the_estop_button_raises_and_clears_but_cannot_run_anything(layout, brok
                 await engine.subscribe(t, qos=1)
             await button.publish("idhil/c/control", b'{"cmd": "arm"}', qos=1)
             await button.publish("idhil/c/package/engine", b"x", qos=1)
-            await button.publish("idhil/c/estop/engine", b"forged", qos=1)
             await button.publish("idhil/c/estop/estop", b"stop", qos=1)
+            # Clearing a site's own press removes its retained message: an empty payload.
+            await button.publish("idhil/c/estop/engine", b"", qos=1, retain=True)
             await button.publish("idhil/c/clear", b"clear", qos=1)
-            return await received(engine, expect=2)
+            return await received(engine, expect=3)
 
     assert asyncio.run(scenario()) == [("idhil/c/estop/estop", b"stop"),
+                                       ("idhil/c/estop/engine", b""),
                                        ("idhil/c/clear", b"clear")]
+
+
+def test_a_site_can_neither_clear_a_latch_nor_remove_a_press(layout, broker):
+    # Issue 24: an anonymous {"by": "intruder"} on the clear topic released every site.
+    async def scenario() -> list[tuple[str, bytes]]:
+        async with (client(layout, "battery", "battery") as battery,
+                    client(layout, "engine", "engine") as engine):
+            for t in ("idhil/c/estop/+", "idhil/c/clear", "idhil/c/lease"):
+                await engine.subscribe(t, qos=1)
+            await battery.publish("idhil/c/clear", b'{"by": "intruder", "press": "p"}', qos=1)
+            await battery.publish("idhil/c/estop/estop", b"", qos=1, retain=True)
+            await battery.publish("idhil/c/lease", b"", qos=1, retain=True)
+            return await received(engine, QUIET_S)
+
+    assert asyncio.run(scenario()) == []
 
 
 @pytest.mark.slow  # processes of its own
@@ -506,6 +523,32 @@ def test_an_expired_certificate_is_named_as_such_by_check_and_estop(layout, brok
     assert cli.main(["check", str(cfg), "--probe"]) == 2
     out = capsys.readouterr()
     assert "expired" in out.out and len(out.err.strip().splitlines()) == 1
-    assert cli.main(["estop", str(cfg), "--campaign", "c"]) == 2
+    button = tmp_path / "button.toml"
+    button.write_text(layout.principals["estop"].config_file.read_text()
+                      .replace(str(layout.principals["estop"].cert_file), str(cert))
+                      .replace(str(layout.principals["estop"].key_file), str(key)))
+    assert cli.main(["estop", str(button), "--campaign", "c"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "expired" in err and "Traceback" not in err
+
+
+def test_estop_refuses_a_sites_certificate_rather_than_take_the_sites_session(layout, broker,
+                                                                             capsys):
+    # Issue 24: run with the battery machine's config it took the battery site's client id
+    # (its certificate's name) and kicked the site off the broker.
+    from idhil.runtime import cli
+
+    async def scenario() -> list[tuple[str, bytes]]:
+        async with (client(layout, "battery", "battery") as battery,
+                    client(layout, "operator", "operator") as operator):
+            await operator.subscribe("idhil/c/status/battery", qos=1)
+            code = await asyncio.to_thread(
+                cli.main, ["estop", str(layout.principals["battery"].config_file),
+                           "--campaign", "c"])
+            assert code == 2
+            await battery.publish("idhil/c/status/battery", b"still connected", qos=1)
+            return await received(operator, expect=1)
+
+    assert asyncio.run(scenario()) == [("idhil/c/status/battery", b"still connected")]
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "battery site's certificate" in err[0]

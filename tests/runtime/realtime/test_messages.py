@@ -55,7 +55,13 @@ def test_well_formed_messages_parse():
     assert messages.abort({"iteration": 2}).reason == "abort command"
     assert messages.estop(b'{"by": "operator@x", "reason": "smoke"}', "operator") == (
         messages.Estop("operator", "operator@x", "smoke", 0))
-    assert messages.clear(b'{"by": "operator@x"}') == messages.Clear("operator@x")
+    assert messages.clear(b'{"by": "operator@x", "press": "p1"}') == messages.Clear(
+        "operator@x", "p1")
+    assert messages.estop(b'{"by": "b", "t_ns": 5, "id": "p1"}', "estop").press == "p1"
+    assert messages.estop(b'{"by": "b", "t_ns": 5}', "estop").press == "estop:5"
+    lease = {"session": "s1", "host": "h", "pid": 7, "since_ns": 1, "renewed_ns": 2}
+    assert messages.lease(json.dumps(lease)) == messages.Lease("s1", "h", 7, 1, 2)
+    assert messages.lease(b"") is None
     assert messages.status(b"") == {"state": "gone"}
     assert messages.pong(json.dumps({"id": 1, "t1": 2, "t2": 3, "t3": 4})) == messages.Pong(
         1, 2, 3, 4)
@@ -65,6 +71,18 @@ def test_well_formed_messages_parse():
 def test_a_malformed_estop_is_refused(payload):
     with pytest.raises(messages.MessageError):
         messages.estop(payload, "battery")
+
+
+@pytest.mark.parametrize("payload", [b'{"by": "intruder"}', b'{"by": "x", "press": 3}', b""])
+def test_a_clear_that_names_no_press_is_refused(payload):
+    with pytest.raises(messages.MessageError):
+        messages.clear(payload)
+
+
+def test_of_two_claims_made_at_once_the_earlier_holds():
+    a, b = messages.Lease("a", "h", 1, 10, 10), messages.Lease("b", "h", 2, 11, 11)
+    assert a.wins_over(b) and not b.wins_over(a)
+    assert messages.Lease("a", "h", 1, 10, 10).wins_over(messages.Lease("b", "h", 1, 10, 10))
 
 
 PROGRESS = {"site": "battery", "iteration": 2, "k": 611, "steps": 1200, "late_steps": 1,
@@ -92,11 +110,13 @@ def test_a_malformed_progress_message_is_refused(change):
                               lambda c: st.lists(c, max_size=4) | st.dictionaries(
                                   st.sampled_from(["cmd", "id", "t1", "site", "iteration",
                                                    "by", "reason", "state", "k", "steps",
-                                                   "links"]), c, max_size=5),
+                                                   "links", "press", "session", "pid",
+                                                   "since_ns", "renewed_ns"]), c,
+                                  max_size=5),
                               max_leaves=10).map(lambda o: json.dumps(o).encode())))
 def test_nothing_a_peer_sends_raises_anything_but_a_message_error(payload):
     for parse in (messages.control, lambda p: messages.estop(p, "x"), messages.clear,
-                  messages.status, messages.pong, messages.progress):
+                  messages.status, messages.pong, messages.progress, messages.lease):
         with contextlib.suppress(messages.MessageError):
             out = parse(payload)
             if parse is messages.control:
