@@ -15,7 +15,8 @@ What lands in DIR:
     broker/ca.crt                   the CA certificate the broker checks clients against
     <name>/ca.crt, <name>.crt/.key  what principal <name> needs: copy this folder to its machine
     <name>/<name>.toml              the [realtime] keys to merge into its campaign config
-    <site>/data_plane.key           the campaign's key authenticating UDP samples (sites only)
+    <site>/links/<signal>.key       the key of each link the site sends or receives: it is
+                                    written for the signal's sender and receiver only
 
 Principals: the three sites (vehicle, engine, battery), the operator (the coordinator) and the
 e-stop button (`idhil estop`: its own certificate, so pressing it never takes over the
@@ -33,7 +34,7 @@ import os
 import re
 import secrets
 import stat
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import tomli_w
@@ -44,7 +45,7 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from idhil.runtime.broker.acl import ESTOP, OPERATOR, PRINCIPALS, acl_text
 from idhil.runtime.broker.mosquitto import BROKER_USER, broker_owner
-from idhil.runtime.config.names import SITES
+from idhil.runtime.config.names import LINK_ROUTES
 
 __all__ = ["ESTOP", "OPERATOR", "PRINCIPALS", "acl_text", "init", "secure_command"]
 
@@ -72,7 +73,7 @@ class PrincipalFiles:
     cert_file: Path
     key_file: Path
     config_file: Path  # the [realtime] TOML snippet
-    udp_key_file: Path | None = None  # sites: the data plane's key
+    link_key_files: dict[str, Path] = field(default_factory=dict)  # signal -> its link's key
     @property
     def username(self) -> str:
         return self.name
@@ -178,7 +179,9 @@ def _plan(root: Path, campaign: str, hosts: tuple[str, ...], port: int) -> Secur
             name=name, folder=root / name, ca_file=root / name / "ca.crt",
             cert_file=root / name / f"{name}.crt", key_file=root / name / f"{name}.key",
             config_file=root / name / f"{name}.toml",
-            udp_key_file=root / name / "data_plane.key" if name in SITES else None,
+            link_key_files={sig: root / name / "links" / f"{sig}.key"
+                            for sig, (src, _values, dst) in LINK_ROUTES.items()
+                            if name in (src, dst)},
         )
         for name in PRINCIPALS
     }
@@ -229,10 +232,10 @@ def _write_server(layout: SecureLayout, ca_key: ec.EllipticCurvePrivateKey,
 def _write_principals(layout: SecureLayout, ca_key: ec.EllipticCurvePrivateKey,
                       ca_cert: x509.Certificate) -> None:
     """Each principal's key, certificate, CA copy and config snippet; the sites also get the
-    campaign's data-plane key (one key for all: each site authenticates what it sends and
-    checks what it receives with it)."""
+    key of each link they send or receive (links.authenticity): a site that is neither a
+    link's sender nor its receiver never holds its key, so it cannot forge its samples."""
     ca_pem = ca_cert.public_bytes(serialization.Encoding.PEM)
-    udp_key = secrets.token_bytes(32).hex().encode() + b"\n"
+    link_keys = {sig: secrets.token_bytes(32).hex().encode() + b"\n" for sig in LINK_ROUTES}
     for p in layout.principals.values():
         key = ec.generate_private_key(ec.SECP256R1())
         cert = _leaf_certificate(ca_cert, ca_key, key, p.name, ExtendedKeyUsageOID.CLIENT_AUTH,
@@ -240,8 +243,12 @@ def _write_principals(layout: SecureLayout, ca_key: ec.EllipticCurvePrivateKey,
         _write_secret(p.key_file, _key_pem(key))
         _write_public(p.cert_file, cert.public_bytes(serialization.Encoding.PEM))
         _write_public(p.ca_file, ca_pem)
-        if p.udp_key_file is not None:
-            _write_secret(p.udp_key_file, udp_key)
+        if p.link_key_files:
+            folder = next(iter(p.link_key_files.values())).parent
+            folder.mkdir(mode=0o700, exist_ok=True)
+            folder.chmod(0o700)
+        for sig, path in p.link_key_files.items():
+            _write_secret(path, link_keys[sig])
         _write_public(p.config_file, _snippet(layout, p).encode())
 
 
@@ -441,8 +448,8 @@ def _snippet(layout: SecureLayout, p: PrincipalFiles) -> str:
         "cert_file": str(p.cert_file),
         "key_file": str(p.key_file),
     }
-    if p.udp_key_file is not None:
-        rt["udp_key_file"] = str(p.udp_key_file)
+    if p.link_key_files:
+        rt["link_keys"] = {sig: str(path) for sig, path in p.link_key_files.items()}
     table = {"realtime": rt}
     head = (f"# Broker access of '{p.name}', written by `idhil secure init`: merge into its\n"
             "# campaign config. Paths are absolute; edit them if you move this folder.\n")

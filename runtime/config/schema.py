@@ -337,9 +337,14 @@ class RealtimeConfig(BrokerAccess):
             Default: none.
         cert_file: this machine's client certificate (mqtts). Default: none.
         key_file: the private key of that certificate. Default: none.
-        udp_key_file: the campaign's data-plane key (hex, `idhil secure init` writes one per
-            site): UDP samples carry an HMAC-SHA256 tag made with it; without one UDP is
-            allowed on loopback only. Default: none.
+        udp_key_file: one data-plane key for every link (hex; what `idhil secure init`
+            wrote before it wrote link_keys): the key of each link link_keys does not name.
+            Default: none.
+        link_keys: per coupling signal, the file of its link's key (hex; `idhil secure init`
+            writes each into the folders of the signal's sender and receiver only): samples
+            on either data plane carry an HMAC-SHA256 tag made with it and a receiver takes
+            only those whose tag checks (links.authenticity); without keys UDP is allowed on
+            loopback only. Default: none.
         data_plane: how coupling samples travel: mqtt (through the broker) or udp (peer to
             peer; the control plane stays on MQTT). Default: mqtt.
         udp_ports: [port] per coupling signal, the UDP port its receiver listens on (needed
@@ -375,6 +380,7 @@ class RealtimeConfig(BrokerAccess):
 
     # broker, username, password_file, ca_file, cert_file, key_file: from BrokerAccess
     udp_key_file: str = ""
+    link_keys: dict[str, str] = field(default_factory=dict)
     data_plane: str = "mqtt"
     udp_ports: dict[str, int] = field(default_factory=dict)
     udp_hosts: dict[str, str] = field(default_factory=dict)
@@ -475,9 +481,12 @@ class SafetyConfig:
         cell_v_min: [V] a readback below this trips (plausibility). Default: the cell's
             2.0 V with a margin.
         cell_v_max: [V] a readback above this trips. Default: the cell's 3.6 V with a margin.
-        max_ahead_steps: [steps] a coupling sample tagged more steps ahead of the receiver's
-            own step is refused: the sites' clocks agree to a millisecond or two, so it can
-            only be corrupt or forged. Default: our choice.
+        max_ahead_steps: [steps] a coupling sample tagged more steps ahead of what its
+            sender's clock can have reached when it arrived (real time: from the agreed start
+            instant; lockstep: the receiver's own step) is refused: the sites' clocks agree to
+            a few milliseconds, so it can only be corrupt or forged, and a forgery tagged a
+            few steps ahead would otherwise win over the genuine samples. Default: 3 (30 ms
+            of clock-sync error at 10 ms).
     """
 
     stale_steps: int = 50
@@ -493,7 +502,7 @@ class SafetyConfig:
     cell_i_rate_a_s: float = 20000.0
     cell_v_min: float = 1.95
     cell_v_max: float = 3.65
-    max_ahead_steps: int = 10
+    max_ahead_steps: int = 3
 
 
 @dataclass(frozen=True)

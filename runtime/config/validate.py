@@ -276,10 +276,14 @@ def _deployment(cfg: Config) -> None:
         missing = [s for s in SIGNALS if s not in rt.udp_ports]
         _need(not missing, "realtime.udp_ports", f"no port for {', '.join(missing)}")
     if rt.data_plane == "udp" and not rt.udp_key_file:
-        beyond = sorted(h for h in rt.udp_hosts.values() if not _loopback(h))
-        _need(not beyond, "realtime.udp_key_file",
-              f"UDP samples to {', '.join(beyond)} must be authenticated: give the campaign's "
-              "data-plane key (idhil secure init writes one for each site)")
+        beyond = sorted(h for sig, h in rt.udp_hosts.items()
+                        if not _loopback(h) and sig not in rt.link_keys)
+        _need(not beyond, "realtime.link_keys",
+              f"UDP samples to {', '.join(beyond)} must be authenticated: give each link's "
+              "key (idhil secure init writes them into the sites' folders)")
+    for sig, path in rt.link_keys.items():
+        _need(sig in SIGNALS, f"realtime.link_keys.{sig}", "no such coupling signal")
+        _need(Path(path).is_file(), f"realtime.link_keys.{sig}", f"no such file: {path}")
     for sig, port in rt.udp_ports.items():
         _need(sig in SIGNALS, f"realtime.udp_ports.{sig}", "no such coupling signal")
         _need(1 <= port <= 65535, f"realtime.udp_ports.{sig}", f"port {port} is not in 1-65535")

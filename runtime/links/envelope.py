@@ -58,6 +58,14 @@ def name_id(name: str) -> int:
     return zlib.crc32(name.encode())
 
 
+def signal_of(data: bytes) -> int | None:
+    """The signal id an encoded envelope claims (None if too short to say), read without
+    decoding the rest."""
+    if len(data) < HEADER_SIZE:
+        return None
+    return int.from_bytes(data[12:16], "little")
+
+
 def encode(env: Envelope) -> bytes:
     n = len(env.values)
     if not 1 <= n <= MAX_VALUES:

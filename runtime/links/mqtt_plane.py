@@ -4,7 +4,9 @@ Each sample is published on `idhil/<campaign>/data/<signal>`. The site process o
 broker session (it reconnects, it reads every message); the plane tells it what to subscribe
 to and takes the messages of its topics from the session's reader (`dispatch`), matched by
 MQTT's own topic rules. A sample sent while there is no broker connection is lost, as on a
-cut link, and counted.
+cut link, and counted. With link keys (links.authenticity) each sample carries its link's
+tag, and one whose tag does not check is refused and counted (`refused`): the broker's ACL
+says who may publish a topic, the tag says who made the sample, whatever the broker allows.
 """
 
 from __future__ import annotations
@@ -16,16 +18,19 @@ from collections.abc import Callable, Sequence
 import aiomqtt
 
 from idhil.runtime.broker import topics
+from idhil.runtime.links.authenticity import LinkKeys
 from idhil.runtime.links.data_plane import Deliver, Inbox
 
 
 class MqttPlane:
     def __init__(
         self, campaign: str, inbound: Sequence[str],
-        client: Callable[[], aiomqtt.Client | None],
+        client: Callable[[], aiomqtt.Client | None], keys: LinkKeys | None = None,
     ) -> None:
         self._campaign = campaign
-        self._inbound = {topics.data(campaign, s) for s in inbound}
+        self._inbound = {topics.data(campaign, s): s for s in inbound}
+        self.keys = keys or LinkKeys()
+        self.refused = 0  # samples whose tag did not check
         self._client = client
         self._inbox = Inbox()
         self._tasks: set[asyncio.Task] = set()
@@ -40,8 +45,13 @@ class MqttPlane:
         delivered if it is one of ours)."""
         if not topic.matches(topics.data(self._campaign, "+")):
             return False
-        if topic.value in self._inbound:
-            self._inbox.deliver(payload, arrival_ns)
+        signal = self._inbound.get(topic.value)
+        if signal is not None:
+            body = self.keys.open(signal, payload)
+            if body is None:
+                self.refused += 1
+            else:
+                self._inbox.deliver(body, arrival_ns)
         return True
 
     def attach(self, deliver: Deliver) -> None:
@@ -56,7 +66,7 @@ class MqttPlane:
             self.unsent += 1
             return
         task = asyncio.ensure_future(self._publish(client, topics.data(self._campaign, signal),
-                                                   payload))
+                                                   self.keys.seal(signal, payload)))
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)
 

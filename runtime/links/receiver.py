@@ -4,11 +4,20 @@ Samples arrive in any order at any time. `offer` refuses what cannot be true, th
 newest by sequence number (zero-order hold) and counts an older one arriving late as
 reordered. What cannot be true (DESIGN.md, safety invariants):
 
-- a step tag ahead of the receiver's own step by more than `max_ahead_steps` (clocks agree to
-  a millisecond or two, so a sample from the far future is forged or corrupt), or negative;
+- a step tag ahead of what the sender's clock can have reached when the sample arrived: on
+  the wall clock (`start_ns` known) step k begins at start + k dt on every site's clock, so a
+  sample tagged k cannot arrive before it, give or take `max_ahead_steps` of clock-sync
+  error; in lockstep (no start instant), ahead of the receiver's own step by more than
+  `max_ahead_steps`; or a negative tag;
 - a sequence number above its step tag (a sender sends at most one sample per step, from
   step 0 on, so seq <= step);
-- a value outside its signal's declared physical range (non-finite ones never decode).
+- a value outside its signal's declared physical range (non-finite ones never decode);
+- a sample that conflicts with one already offered for the same step or the same sequence
+  number (a stream's sequence is one sender's: it sends each step once; a duplicate the
+  network made is identical and counts as reordered).
+
+Refusals other than the range are what no genuine sender makes: `FORGERY` names them, and a
+run with any is not learned from (records.verdict).
 
 A refused sample changes nothing the receiver holds; the reason goes back to the caller,
 which counts it. At step k the receiver reads the held values and their age k - step tag
@@ -29,14 +38,18 @@ from idhil.runtime.links.stats import ArrivalLog
 
 ACCEPTED = ""
 REORDERED = "reordered"
+CONFLICT = "conflict"
+FORGERY = ("step_window", "seq_window", CONFLICT)  # refusals no genuine sender causes
 
 
 @dataclass(frozen=True)
 class AcceptRules:
     """What a receiver takes: the window around its own step and each value's range."""
 
-    max_ahead_steps: int = 10
+    max_ahead_steps: int = 3
     ranges: tuple[tuple[float, float], ...] = ()  # per value carried; () = any finite value
+    start_ns: int | None = None  # the receiver's wall clock at step 0 (None: lockstep)
+    dt_ns: int = 10_000_000  # the step
 
 
 @dataclass
@@ -58,6 +71,9 @@ class Receiver:
     _steps: list[int] = field(default_factory=list)
     _delays: list[float] = field(default_factory=list)
     _taken: list[bool] = field(default_factory=list)
+    # What was offered for recent steps and sequence numbers (conflict check).
+    _by_step: dict[int, tuple[int, tuple[float, ...]]] = field(default_factory=dict)
+    _by_seq: dict[int, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not self.values:
@@ -67,7 +83,7 @@ class Receiver:
     def offer(self, env: Envelope, arrival_ns: int) -> str:
         """Take a sample if it is plausible and newer than the one held. Returns "" (taken),
         "reordered" (older than the one held, discarded) or the reason it was refused."""
-        why = self.refusal(env)
+        why = self.refusal(env, arrival_ns) or self._conflict(env)
         if why:
             return why
         self._steps.append(env.step)
@@ -79,15 +95,35 @@ class Receiver:
         self.seq, self.step, self.values = env.seq, env.step, env.values
         return ACCEPTED
 
-    def refusal(self, env: Envelope) -> str:
+    def refusal(self, env: Envelope, arrival_ns: int | None = None) -> str:
         """Why `env` cannot be true, or "" (module docstring)."""
-        if env.step < 0 or env.step > self.now + 1 + self.rules.max_ahead_steps:
+        r = self.rules
+        if r.start_ns is not None and arrival_ns is not None:
+            reachable = (arrival_ns - r.start_ns) // r.dt_ns  # the sender's step at arrival
+        else:
+            reachable = self.now + 1
+        if env.step < 0 or env.step > reachable + r.max_ahead_steps:
             return "step_window"
         if not 0 <= env.seq <= env.step:
             return "seq_window"
         for v, (lo, hi) in zip(env.values, self.rules.ranges):
             if not lo <= v <= hi:
                 return "range"
+        return ""
+
+    def _conflict(self, env: Envelope) -> str:
+        """CONFLICT if another sample was offered for this step or this sequence number."""
+        seen = self._by_step.get(env.step)
+        if seen is not None and seen != (env.seq, env.values):
+            return CONFLICT
+        if self._by_seq.get(env.seq, env.step) != env.step:
+            return CONFLICT
+        self._by_step[env.step] = (env.seq, env.values)
+        self._by_seq[env.seq] = env.step
+        if len(self._by_step) > 4 * max(self.stale_steps, 1):  # keep the recent ones
+            for step in sorted(self._by_step)[: len(self._by_step) // 2]:
+                seq, _ = self._by_step.pop(step)
+                self._by_seq.pop(seq, None)
         return ""
 
     def read(self, k: int) -> int:

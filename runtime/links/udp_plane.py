@@ -7,59 +7,43 @@ ports are bound to (a socket on loopback cannot send to another machine). The co
 stays on MQTT. A datagram that is lost, duplicated or reordered by the network is handled like
 any other sample: newest by sequence number, malformed ones dropped and counted.
 
-Nothing on a UDP port says who sent a datagram, so with a key (`realtime.udp_key_file`, one
-per campaign, written by `idhil secure init` next to each site's certificate) every datagram
-carries an HMAC-SHA256 tag (its first 16 bytes) of the envelope, and one whose tag does not
-check is refused and counted before anything reads it. Without a key UDP is allowed on
-loopback only (config validation says so).
+Nothing on a UDP port says who sent a datagram, so with keys (`realtime.link_keys`, one per
+link, links.authenticity) every datagram carries an HMAC-SHA256 tag of the envelope made with
+its link's key, and one whose tag does not check with the key of the port's signal is refused
+and counted before anything reads it. Without keys UDP is allowed on loopback only (config
+validation says so).
 """
 
 from __future__ import annotations
 
 import asyncio
-import hashlib
-import hmac
 import time
 from collections.abc import Sequence
-from pathlib import Path
 
+from idhil.runtime.links.authenticity import TAG_BYTES, LinkKeys, read_key, tag
 from idhil.runtime.links.data_plane import Deliver, Inbox
 
-TAG_BYTES = 16
-
-
-def read_key(path: str | Path) -> bytes:
-    """A data-plane key file: 32 bytes as hex (what `idhil secure init` writes)."""
-    text = Path(path).read_text(encoding="ascii").strip()
-    try:
-        key = bytes.fromhex(text)
-    except ValueError:
-        raise ValueError(f"{path}: not a hex key") from None
-    if len(key) < 16:
-        raise ValueError(f"{path}: a key of {len(key)} bytes is too short (at least 16)")
-    return key
-
-
-def tag(key: bytes, payload: bytes) -> bytes:
-    return hmac.new(key, payload, hashlib.sha256).digest()[:TAG_BYTES]
+__all__ = ["TAG_BYTES", "UdpPlane", "read_key", "tag"]
 
 
 class _Endpoint(asyncio.DatagramProtocol):
-    def __init__(self, plane: UdpPlane) -> None:
+    def __init__(self, plane: UdpPlane, signal: str) -> None:
         self.plane = plane
+        self.signal = signal
 
     def datagram_received(self, data: bytes, addr: tuple) -> None:  # type: ignore[override]
-        self.plane.received(data, time.time_ns())
+        self.plane.received(data, time.time_ns(), self.signal)
 
 
 class UdpPlane:
     """Receive endpoints for a site's inputs and one send socket for its outputs."""
 
     def __init__(self, ports: dict[str, int], hosts: dict[str, str] | None = None,
-                 key: bytes | None = None) -> None:
+                 key: bytes | LinkKeys | None = None) -> None:
         self.ports = dict(ports)
         self.hosts = dict(hosts or {})
-        self.key = key
+        # One bytes key: the campaign's key for every link (an older `secure init`).
+        self.keys = key if isinstance(key, LinkKeys) else LinkKeys(fallback=key)
         self.refused = 0  # datagrams whose tag did not check
         self._inbox = Inbox()
         self._transports: list[asyncio.DatagramTransport] = []
@@ -76,7 +60,7 @@ class UdpPlane:
         loop = asyncio.get_running_loop()
         for sig in inbound:
             t, _ = await loop.create_datagram_endpoint(
-                lambda: _Endpoint(self), local_addr=self.address(sig)
+                lambda sig=sig: _Endpoint(self, sig), local_addr=self.address(sig)
             )
             self._transports.append(t)
         own = self.address(inbound[0])[0] if inbound else "0.0.0.0"
@@ -84,14 +68,13 @@ class UdpPlane:
             asyncio.DatagramProtocol, local_addr=(own, 0)
         )
 
-    def received(self, data: bytes, arrival_ns: int) -> None:
-        if self.key is not None:
-            body, got = data[:-TAG_BYTES], data[-TAG_BYTES:]
-            if len(data) <= TAG_BYTES or not hmac.compare_digest(got, tag(self.key, body)):
-                self.refused += 1
-                return
-            data = body
-        self._inbox.deliver(data, arrival_ns)
+    def received(self, data: bytes, arrival_ns: int, signal: str) -> None:
+        """A datagram on `signal`'s port: delivered if it is that link's sender's."""
+        body = self.keys.open(signal, data)
+        if body is None:
+            self.refused += 1
+            return
+        self._inbox.deliver(body, arrival_ns)
 
     def attach(self, deliver: Deliver) -> None:
         self._inbox.attach(deliver)
@@ -101,9 +84,7 @@ class UdpPlane:
 
     def send(self, signal: str, payload: bytes) -> None:
         if self._sender is not None:
-            if self.key is not None:
-                payload += tag(self.key, payload)
-            self._sender.sendto(payload, self.address(signal))
+            self._sender.sendto(self.keys.seal(signal, payload), self.address(signal))
 
     async def drain(self, timeout_s: float) -> None:
         return None  # sendto hands the datagram to the kernel at once

@@ -70,7 +70,7 @@ from idhil.runtime.realtime.progress import ProgressLine
 from idhil.runtime.records.assemble import assemble
 from idhil.runtime.records.run_record import RunRecord
 from idhil.runtime.records.site_result import SiteResult
-from idhil.runtime.records.verdict import verdict
+from idhil.runtime.records.verdict import forgery_reason, verdict
 
 log = logging.getLogger(__name__)
 
@@ -510,6 +510,8 @@ class Coordinator:
         if not reason:
             reason = next((f"site {s} aborted: {r.reason}" for s, r in got.items()
                            if r is not None and r.aborted), "")
+        if not reason:  # forged or conflicting samples were refused: nothing learned from it
+            reason = forgery_reason({s: r.drops for s, r in got.items() if r is not None})
         if not reason and any(r is None for r in got.values()):
             reason = "no record from " + ", ".join(s for s, r in got.items() if r is None)
         missed = {s: r.missed for s, r in got.items() if r is not None}

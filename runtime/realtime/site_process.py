@@ -52,11 +52,12 @@ from idhil.runtime.config.diff import differing_keys
 from idhil.runtime.config.names import SITES
 from idhil.runtime.config.schema import Config
 from idhil.runtime.config.toml import ConfigError
+from idhil.runtime.links.authenticity import LinkKeys
 from idhil.runtime.links.envelope import DropCounter
 from idhil.runtime.links.mqtt_plane import MqttPlane
 from idhil.runtime.links.netem import RELEASE_ALLOWANCE_NS
 from idhil.runtime.links.scheduler import LoopScheduler
-from idhil.runtime.links.udp_plane import UdpPlane, read_key
+from idhil.runtime.links.udp_plane import UdpPlane
 from idhil.runtime.realtime import messages, run_plan
 from idhil.runtime.realtime.latch import Latch
 from idhil.runtime.realtime.progress import publish_progress
@@ -112,10 +113,10 @@ class SiteProcess:
 
     def _make_plane(self) -> MqttPlane | UdpPlane:
         rt = self.cfg.realtime
+        keys = LinkKeys.from_files(rt.link_keys, rt.udp_key_file)  # links.authenticity
         if rt.data_plane == "udp":
-            key = read_key(rt.udp_key_file) if rt.udp_key_file else None
-            return UdpPlane(dict(rt.udp_ports), dict(rt.udp_hosts), key)
-        return MqttPlane(self.campaign, self.inbound, lambda: self.client)
+            return UdpPlane(dict(rt.udp_ports), dict(rt.udp_hosts), keys)
+        return MqttPlane(self.campaign, self.inbound, lambda: self.client, keys)
 
     # -- the process -----------------------------------------------------------------------
 
@@ -392,7 +393,11 @@ class SiteProcess:
             site, case.links, case.rests(), self.campaign, arm.iteration,
             LoopScheduler(time.monotonic_ns),  # the step clock's scale (links.scheduler)
             self.plane, feedforward=run_plan.package_feedforward(package),
-            network=_outbound(package, case, self.name), rules=case.accept_rules(),
+            network=_outbound(package, case, self.name),
+            # A sample tagged beyond what its sender's clock can have reached is refused
+            # (links.receiver): judged from the agreed start instant, whatever our lateness.
+            rules={k: replace(r, start_ns=start, dt_ns=round(cfg.run.dt_s * 1e9))
+                   for k, r in case.accept_rules().items()},
             predictors=case.predictors(),
             offsets_ns=arm.offsets_ns, stale_steps=cfg.run.stale_steps,
             allowance_ns=RELEASE_ALLOWANCE_NS,
@@ -424,7 +429,7 @@ class SiteProcess:
         if self.latched is not None:
             run.estop(f"{self.latched.principal}: {self.latched.reason}")
         self.plane.attach(p.coupling.receive)
-        refused_before = self.plane.refused if isinstance(self.plane, UdpPlane) else 0
+        refused_before = self.plane.refused
         messages_before = self.refused.as_dict()
         await self.status("armed", iteration=p.arm.iteration, start_at_ns=p.start_ns)
         ticker = asyncio.create_task(publish_progress(
@@ -441,7 +446,7 @@ class SiteProcess:
         finally:
             ticker.cancel()
         result.warnings = p.warnings
-        if isinstance(self.plane, UdpPlane) and self.plane.refused > refused_before:
+        if self.plane.refused > refused_before:  # not its link's sender's (links.authenticity)
             result.drops["unauthenticated"] = self.plane.refused - refused_before
         for reason, n in self.refused.as_dict().items():  # control-plane messages refused
             if n > messages_before.get(reason, 0):

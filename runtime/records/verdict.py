@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from idhil.runtime.links.receiver import FORGERY
 from idhil.runtime.records.run_record import RunRecord
 
 
@@ -44,6 +45,20 @@ def degraded_reason(record: RunRecord, missed: Mapping[str, int], degraded_loss:
         if st is not None and st.loss_share > degraded_loss:
             return f"degraded: link {name} lost {st.loss_share:.0%} of its samples"
     return ""
+
+
+def forgery_reason(drops: Mapping[str, Mapping[str, int]]) -> str:
+    """Why a run whose sites refused samples no genuine sender makes (links.receiver.FORGERY:
+    a step beyond the sender's clock, a sequence beyond its step, a conflict with a sample
+    already taken) is not learned from, or "". `drops`: per site, its refusals by reason."""
+    seen = {site: {r: n for r, n in d.items() if r in FORGERY and n}
+            for site, d in drops.items()}
+    seen = {site: d for site, d in seen.items() if d}
+    if not seen:
+        return ""
+    what = "; ".join(f"{site} " + ", ".join(f"{n} {r}" for r, n in sorted(d.items()))
+                     for site, d in sorted(seen.items()))
+    return f"samples no genuine sender makes were refused ({what}): not learned from"
 
 
 def verdict(

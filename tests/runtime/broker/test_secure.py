@@ -375,17 +375,23 @@ def test_a_killed_site_leaves_its_own_last_will_but_cannot_forge_another_sites(l
 def test_secrets_are_readable_by_their_owner_only(layout):
     secrets_ = [layout.ca_key, layout.server_key]
     for p in layout.principals.values():
-        secrets_ += [p.key_file] + ([p.udp_key_file] if p.udp_key_file else [])
+        secrets_ += [p.key_file, *p.link_key_files.values()]
     for path in secrets_:
         assert stat.S_IMODE(path.stat().st_mode) == 0o600, path
 
 
-def test_the_sites_share_one_data_plane_key_that_no_one_else_gets(layout):
-    keys = {p.name: p.udp_key_file for p in layout.principals.values()}
-    assert {n for n, k in keys.items() if k} == {"vehicle", "engine", "battery"}
-    texts = {k.read_text() for k in keys.values() if k}
-    assert len(texts) == 1 and len(bytes.fromhex(texts.pop().strip())) == 32
-    assert not (layout.principals["operator"].folder / "data_plane.key").exists()
+def test_each_link_has_its_own_key_held_by_its_sender_and_receiver_only(layout):
+    # Issue 24: one data_plane.key in every site's folder let the battery lab forge the
+    # vehicle's engine power demand.
+    held = {p.name: set(p.link_key_files) for p in layout.principals.values()}
+    assert held == {"vehicle": {"P_eng_dmd", "P_batt_des", "P_gen", "P_batt"},
+                    "engine": {"P_eng_dmd", "P_gen"}, "battery": {"P_batt_des", "P_batt"},
+                    "operator": set(), "estop": set()}
+    texts = {sig: {layout.principals[n].link_key_files[sig].read_text() for n in held
+                   if sig in held[n]} for sig in held["vehicle"]}
+    assert all(len(t) == 1 for t in texts.values())  # sender and receiver: the same key
+    assert len({t.pop() for t in texts.values()}) == 4  # and no two links share one
+    assert not any((p.folder / "data_plane.key").exists() for p in layout.principals.values())
 
 
 def test_the_snippet_is_a_realtime_section_the_config_loader_accepts(layout):
@@ -394,8 +400,8 @@ def test_the_snippet_is_a_realtime_section_the_config_loader_accepts(layout):
     assert rt.broker == f"mqtts://127.0.0.1:{layout.port}"
     assert (rt.username, rt.password_file) == ("battery", "")
     assert (rt.ca_file, rt.cert_file, rt.key_file, rt.udp_key_file) == (
-        str(battery.ca_file), str(battery.cert_file), str(battery.key_file),
-        str(battery.udp_key_file))
+        str(battery.ca_file), str(battery.cert_file), str(battery.key_file), "")
+    assert rt.link_keys == {sig: str(p) for sig, p in battery.link_key_files.items()}
 
 
 def test_the_broker_config_requires_tls_credentials_and_a_client_certificate(layout):
@@ -435,7 +441,8 @@ def test_the_command_prints_paths_and_never_a_secret(folder, capsys):
     out = capsys.readouterr().out
     assert str(folder) in out and "mosquitto -c" in out
     for name in ("vehicle", "engine", "battery"):
-        assert (folder / name / "data_plane.key").read_text().strip() not in out
+        for key in (folder / name / "links").iterdir():
+            assert key.read_text().strip() not in out
     for name in secure.PRINCIPALS:
         assert "PRIVATE KEY" not in out and (folder / name / f"{name}.key").exists()
 

@@ -5,7 +5,14 @@ from __future__ import annotations
 import pytest
 
 from idhil.runtime.links.envelope import Envelope
-from idhil.runtime.links.receiver import ACCEPTED, REORDERED, AcceptRules, Receiver
+from idhil.runtime.links.receiver import (
+    ACCEPTED,
+    CONFLICT,
+    FORGERY,
+    REORDERED,
+    AcceptRules,
+    Receiver,
+)
 
 
 def env(seq: int, step: int, *values: float, origin: int = 0) -> Envelope:
@@ -72,3 +79,28 @@ def test_a_link_that_delivers_nothing_grows_stale_like_one_that_stopped():
     rx.read(5)
     rx.offer(env(5, 5), 0)
     assert not rx.stale(10) and rx.stale(11)
+
+
+def test_a_sample_ahead_of_what_its_senders_clock_can_have_reached_is_refused():
+    # Issue 24: a plausible forgery tagged a few steps ahead won over the genuine samples in
+    # every step. On the wall clock the bound is the sender's clock, not our own step: a
+    # receiver that runs late (its step behind) still takes what the sender did send.
+    start = 1_000_000_000
+    rx = Receiver((0.0,), rules=AcceptRules(2, start_ns=start, dt_ns=10_000_000))
+    rx.read(3)  # we are late: at step 3 while the clock says 50
+    at_50 = start + 50 * 10_000_000 + 1
+    assert rx.offer(env(50, 50), at_50) == ACCEPTED
+    assert rx.offer(env(52, 52), at_50) == ACCEPTED  # within the clock-sync allowance
+    assert rx.offer(env(53, 53), at_50) == "step_window"
+
+
+def test_a_sample_that_conflicts_with_one_offered_for_its_step_or_seq_is_refused():
+    rx = receiver()
+    rx.read(20)
+    assert rx.offer(env(10, 10, 5.0), 1) == ACCEPTED
+    assert rx.offer(env(10, 10, 5.0), 2) == REORDERED  # the network's duplicate: identical
+    assert rx.offer(env(10, 10, 6.0), 3) == CONFLICT  # same step, other value
+    assert rx.offer(env(9, 10, 5.0), 4) == CONFLICT  # same step, other sequence number
+    assert rx.offer(env(10, 12, 5.0), 5) == CONFLICT  # a sequence number used for step 10
+    assert rx.values == (5.0,) and rx.step == 10
+    assert CONFLICT in FORGERY and "range" not in FORGERY

@@ -62,3 +62,12 @@ def test_missed_steps_degrade_a_run_and_a_sites_own_abort_comes_first(case):
     assert verdict(rec, RULES, missed={"engine": 3}) == "degraded: missed steps engine 3"
     assert verdict(rec, RULES, "site battery aborted: trip", {"engine": 3}) == (
         "site battery aborted: trip")
+
+
+def test_a_run_whose_sites_refused_forged_samples_is_not_learned_from():
+    from idhil.runtime.records.verdict import forgery_reason
+
+    assert forgery_reason({"engine": {"range": 2, "reordered": 5}, "vehicle": {}}) == ""
+    why = forgery_reason({"engine": {"conflict": 3, "range": 1}, "battery": {"step_window": 1}})
+    assert why == ("samples no genuine sender makes were refused (battery 1 step_window; "
+                   "engine 3 conflict): not learned from")

@@ -92,16 +92,17 @@ class BedCampaign:
             capture_output=True, text=True, timeout=60)
         if done.returncode != 0:
             raise RuntimeError(f"secure init failed: {done.stderr.strip()}")
-        data_key = self.secure / "vehicle" / "data_plane.key"  # one key per campaign
         for principal in (*SITES, "operator"):
             own = tomllib.loads((self.secure / principal / f"{principal}.toml").read_text())
-            rt = {**own["realtime"], "udp_key_file": own["realtime"].get(
-                "udp_key_file", str(data_key)), "data_plane": self.data_plane}
+            rt = {**own["realtime"], "data_plane": self.data_plane}
+            link_keys = rt.pop("link_keys", {})  # each site's own links' keys only
             lines = [f'[campaign]\nname = "{self.name}"\n', self.base]
             if principal == "battery" and self.cycler:
                 lines.append(f'[sites.battery]\ncycler = "{CYCLER_URL}"\n')
             lines.append("[realtime]")
             lines += [f"{k} = {_toml_value(v)}" for k, v in rt.items()]
+            lines.append("[realtime.link_keys]")
+            lines += [f"{k} = {_toml_value(v)}" for k, v in link_keys.items()]
             lines.append("[realtime.udp_ports]")
             lines += [f"{s} = {p}" for s, p in UDP_PORTS.items()]
             lines.append("[realtime.udp_hosts]")
