@@ -59,6 +59,8 @@ def main() -> None:
             f'[sites.engine]\ndyno_ak = "{dyno.address("tcp")}"\n'
             f'dyno_can = "{dyno.address("can")}"\n'
             f'[sites.battery]\ncycler = "serial://{cyc.address("serial")}"\n'
+            # An anonymous broker on loopback (realtime.trust): the soak measures memory.
+            '[realtime]\nallow_unauthenticated = true\n'
         )
         with SiteLauncher(cfg, broker.url, tmp) as sites:
             stop = threading.Event()

@@ -345,6 +345,10 @@ class RealtimeConfig(BrokerAccess):
             on either data plane carry an HMAC-SHA256 tag made with it and a receiver takes
             only those whose tag checks (links.authenticity); without keys UDP is allowed on
             loopback only. Default: none.
+        allow_unauthenticated: a site that drives a device arms even over a broker that
+            does not know its clients or a data plane without link keys (realtime.trust);
+            for a bed on loopback only. Default: off: a rig is steered only by
+            authenticated principals.
         data_plane: how coupling samples travel: mqtt (through the broker) or udp (peer to
             peer; the control plane stays on MQTT). Default: mqtt.
         udp_ports: [port] per coupling signal, the UDP port its receiver listens on (needed
@@ -381,6 +385,7 @@ class RealtimeConfig(BrokerAccess):
     # broker, username, password_file, ca_file, cert_file, key_file: from BrokerAccess
     udp_key_file: str = ""
     link_keys: dict[str, str] = field(default_factory=dict)
+    allow_unauthenticated: bool = False
     data_plane: str = "mqtt"
     udp_ports: dict[str, int] = field(default_factory=dict)
     udp_hosts: dict[str, str] = field(default_factory=dict)

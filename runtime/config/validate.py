@@ -275,12 +275,15 @@ def _deployment(cfg: Config) -> None:
     if rt.data_plane == "udp":
         missing = [s for s in SIGNALS if s not in rt.udp_ports]
         _need(not missing, "realtime.udp_ports", f"no port for {', '.join(missing)}")
-    if rt.data_plane == "udp" and not rt.udp_key_file:
-        beyond = sorted(h for sig, h in rt.udp_hosts.items()
-                        if not _loopback(h) and sig not in rt.link_keys)
+    if rt.data_plane == "udp" and not rt.udp_key_file and not rt.link_keys:
+        beyond = sorted(h for h in rt.udp_hosts.values() if not _loopback(h))
         _need(not beyond, "realtime.link_keys",
               f"UDP samples to {', '.join(beyond)} must be authenticated: give each link's "
               "key (idhil secure init writes them into the sites' folders)")
+    if rt.allow_unauthenticated and rt.broker:
+        host = broker_address(rt.broker)[0]
+        _need(_loopback(host), "realtime.allow_unauthenticated",
+              f"only for a broker on loopback, not {host}")
     for sig, path in rt.link_keys.items():
         _need(sig in SIGNALS, f"realtime.link_keys.{sig}", "no such coupling signal")
         _need(Path(path).is_file(), f"realtime.link_keys.{sig}", f"no such file: {path}")

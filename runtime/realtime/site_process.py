@@ -63,6 +63,7 @@ from idhil.runtime.realtime.latch import Latch
 from idhil.runtime.realtime.progress import publish_progress
 from idhil.runtime.realtime.site_recorder import SiteRecorder
 from idhil.runtime.realtime.site_run import SiteRun
+from idhil.runtime.realtime.trust import unauthenticated_planes
 from idhil.runtime.records.live_view import LiveView
 from idhil.runtime.records.site_result import SiteResult
 from idhil.runtime.rig.adapter import DeviceAdapter
@@ -108,12 +109,18 @@ class SiteProcess:
         self.latch = Latch()  # the e-stop presses not yet cleared
         self.refused = DropCounter()  # control-plane messages that failed their schema
         self._tasks: set[asyncio.Task] = set()
-        self.inbound = [ln.name for ln in build(cfg).links if ln.receiver == site_name]
+        self.links = build(cfg).links
+        self.inbound = [ln.name for ln in self.links if ln.receiver == site_name]
         self.plane: MqttPlane | UdpPlane = self._make_plane()
 
     def _make_plane(self) -> MqttPlane | UdpPlane:
         rt = self.cfg.realtime
         keys = LinkKeys.from_files(rt.link_keys, rt.udp_key_file)  # links.authenticity
+        own = [ln.name for ln in self.links if self.name in (ln.sender, ln.receiver)]
+        missing = [sig for sig in own if keys.active and keys.key_for(sig) is None]
+        if missing:
+            raise ConfigError(f"realtime.link_keys: {self.name} sends or receives "
+                              f"{', '.join(missing)} but holds no key for it")
         if rt.data_plane == "udp":
             return UdpPlane(dict(rt.udp_ports), dict(rt.udp_hosts), keys)
         return MqttPlane(self.campaign, self.inbound, lambda: self.client, keys)
@@ -381,6 +388,13 @@ class SiteProcess:
             return None
         site = case.site(self.name)
         rt = cfg.realtime
+        open_planes = unauthenticated_planes(rt, self.broker, self.inbound)
+        if drives_device(site) and open_planes and not rt.allow_unauthenticated:
+            # Anyone who reaches such a plane could steer the rig (realtime.trust).
+            detail = "a rig is not armed over " + " and ".join(open_planes)
+            log.warning("refusing run %d: %s", arm.iteration, detail)
+            await self.status("refused", iteration=arm.iteration, detail=detail)
+            return None
         clock_cfg = ClockConfig(
             dt_s=cfg.run.dt_s, spin_s=rt.spin_s,
             overrun="catchup" if rt.overrun == "auto" else rt.overrun,

@@ -63,10 +63,11 @@ def trace(path: Path, fault: Callable[[np.ndarray], None]) -> str:
 def run_campaign(tmp: Path, inject: Callable[[Rig], None] | None, delay_trace: str = "",
                  restart_battery_site: bool = False, iterations: int = 1, extra: str = "",
                  when: Callable[[Rig], bool] | None = None,
-                 cycler_lan: bool = False) -> tuple[Rig, dict]:
+                 cycler_lan: bool = False, trusting: bool = True) -> tuple[Rig, dict]:
     """A campaign of `iterations` + 1 runs on the stand-ins; `inject` runs once `when` holds
     (default: run 1 under way). `extra`: more config TOML. `cycler_lan`: the cycler also
-    listens on a TCP port (its LAN interface) beside the site's serial line."""
+    listens on a TCP port (its LAN interface) beside the site's serial line. `trusting`: the
+    rig sites arm over this anonymous broker (realtime.allow_unauthenticated)."""
     cycler_listen = ("serial+pty://", "tcp://127.0.0.1:0") if cycler_lan else ("serial+pty://",)
     logs = {"dyno": tmp / "dyno.jsonl", "cycler": tmp / "cycler.jsonl"}
     with StandinProcess("dyno", ("tcp://127.0.0.1:0", "can+socketcand://127.0.0.1:0"),
@@ -74,6 +75,11 @@ def run_campaign(tmp: Path, inject: Callable[[Rig], None] | None, delay_trace: s
             StandinProcess("cycler", cycler_listen, log=str(logs["cycler"])) as cyc, \
             Broker() as broker:
         net = f'[network.internet]\ntrace = "{delay_trace}"\n' if delay_trace else ""
+        # An anonymous broker on loopback: this bed plays outsiders on it (realtime.trust).
+        if trusting:
+            extra = (extra.replace("[realtime]\n", "[realtime]\nallow_unauthenticated = true\n")
+                     if "[realtime]\n" in extra
+                     else f"{extra}[realtime]\nallow_unauthenticated = true\n")
         cfg = tmp / "faulty.toml"
         cfg.write_text(
             f'[run]\nwindow_s = [0.0, 8.0]\n[campaign]\nname = "faulty"\n'
@@ -387,6 +393,9 @@ def test_an_emergency_stop_while_the_devices_are_readied_is_honoured(tmp_path):
     assert len(ran) <= 2  # stopped before, or within a step of, its first step
 
 
+FORGED_W = 1234.5  # a plausible battery power demand, W, that no genuine run sends exactly
+
+
 def forged(step: int, seq: int, value: float) -> bytes:
     from idhil.runtime.links.envelope import Envelope, encode, name_id
 
@@ -403,11 +412,70 @@ def test_a_forged_sample_over_mqtt_is_refused_and_the_link_stays_live(tmp_path):
 
     rig, result = run_campaign(tmp_path, inject)
     its = result["iterations"]
-    assert not its[1]["aborted"], its  # the forgery changed nothing: learned as usual
+    # The forgery changed nothing held, but someone forges: the run is not learned from.
+    assert its[1]["aborted"] and "no genuine sender" in its[1]["reason"], its
     drops = site_drops(rig, 1)["battery"]
     assert (drops.get("step_window"), drops.get("range"), drops.get("seq_window")) == (1, 1, 1)
     c, _ = load_npz(rig.run_dir(1) / "coupling.npz")
     assert np.max(np.abs(c["P_batt_des"]["receiver"])) < 400e3  # never held
+
+
+def test_plausible_forged_samples_for_every_step_barely_hold_and_are_not_learned_from(
+        tmp_path):
+    # Issue 24: without keys a plausible value tagged a few steps ahead won in every step.
+    def inject(rig: Rig) -> None:
+        import asyncio
+
+        async def burst() -> None:  # QoS 0, not awaited one by one: all within ~0.1 s
+            async with make_client(rig.broker.url, f"outsider-{time.time_ns()}") as c:
+                await asyncio.gather(*(c.publish("idhil/faulty/data/P_batt_des",
+                                                 forged(k, k, FORGED_W)) for k in range(STEPS)))
+
+        asyncio.run(burst())
+
+    rig, result = run_campaign(tmp_path, inject)
+    its = result["iterations"]
+    assert its[1]["aborted"] and "no genuine sender" in its[1]["reason"], its
+    drops = site_drops(rig, 1)["battery"]
+    assert drops.get("conflict", 0) + drops.get("step_window", 0) >= STEPS // 2, drops
+    c, _ = load_npz(rig.run_dir(1) / "coupling.npz")
+    held = int(np.sum(c["P_batt_des"]["receiver"] == FORGED_W))
+    assert held <= 12, held  # at most the genuine sample's delay, once (was every step)
+    check_limits(rig)
+
+
+def link_keys(tmp: Path) -> str:
+    """[realtime.link_keys]: a key per link, in files (one config serves all three sites)."""
+    lines = ["[realtime.link_keys]"]
+    for sig in ("P_batt_des", "P_eng_dmd", "P_gen", "P_batt"):
+        (tmp / f"{sig}.key").write_text(os.urandom(32).hex() + "\n")
+        lines.append(f'{sig} = "{tmp / f"{sig}.key"}"')
+    return "\n".join(lines) + "\n"
+
+
+def test_over_mqtt_with_link_keys_another_links_key_forges_nothing(tmp_path):
+    from idhil.runtime.links.authenticity import tag
+
+    keys = link_keys(tmp_path)
+    engine_key = bytes.fromhex((tmp_path / "P_eng_dmd.key").read_text().strip())
+
+    def inject(rig: Rig) -> None:
+        topic = "idhil/faulty/data/P_batt_des"
+        sample = forged(400, 400, FORGED_W)
+        publish(rig.broker.url, [(topic, sample), (topic, sample + tag(engine_key, sample)),
+                                 (topic, sample + b"\0" * 16)])
+
+    rig, result = run_campaign(tmp_path, inject, extra=keys)
+    its = result["iterations"]
+    assert not its[1]["aborted"], its  # refused before anything read them: learned as usual
+    assert site_drops(rig, 1)["battery"].get("unauthenticated") == 3
+    c, _ = load_npz(rig.run_dir(1) / "coupling.npz")
+    assert not np.any(c["P_batt_des"]["receiver"] == FORGED_W)
+
+
+def test_a_rig_is_not_armed_over_an_anonymous_broker(tmp_path):
+    with pytest.raises(AssertionError, match="a rig is not armed over the control plane"):
+        run_campaign(tmp_path, None, iterations=0, trusting=False)
 
 
 def test_a_forged_sample_over_udp_is_refused_before_anything_reads_it(tmp_path):
@@ -418,22 +486,23 @@ def test_a_forged_sample_over_udp_is_refused_before_anything_reads_it(tmp_path):
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sk:
             sk.bind(("127.0.0.1", 0))
             ports[sig] = sk.getsockname()[1]
-    key = tmp_path / "data_plane.key"
-    key.write_text(os.urandom(32).hex() + "\n")
-    extra = ('[realtime]\ndata_plane = "udp"\n'
-             f'udp_key_file = "{key}"\n[realtime.udp_ports]\n'
-             + "".join(f"{s} = {p}\n" for s, p in ports.items()))
+    from idhil.runtime.links.authenticity import tag
+
+    extra = ('[realtime]\ndata_plane = "udp"\n[realtime.udp_ports]\n'
+             + "".join(f"{s} = {p}\n" for s, p in ports.items()) + link_keys(tmp_path))
+    engine_key = bytes.fromhex((tmp_path / "P_eng_dmd.key").read_text().strip())
 
     def inject(rig: Rig) -> None:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sk:
-            for payload in (forged(2**62, 2**64 - 1, 500e3), forged(300, 300, 1e3),
-                            forged(300, 300, 1e3) + b"\0" * 16):
+            sample = forged(300, 300, 1e3)
+            for payload in (forged(2**62, 2**64 - 1, 500e3), sample, sample + b"\0" * 16,
+                            sample + tag(engine_key, sample)):  # the engine lab's key
                 sk.sendto(payload, ("127.0.0.1", ports["P_batt_des"]))
 
     rig, result = run_campaign(tmp_path, inject, extra=extra)
     its = result["iterations"]
     assert not its[1]["aborted"], its  # the authenticated samples kept the link live
-    assert site_drops(rig, 1)["battery"].get("unauthenticated") == 3
+    assert site_drops(rig, 1)["battery"].get("unauthenticated") == 4
 
 
 def test_a_second_client_asking_the_cycler_for_control_mid_run_is_refused(tmp_path):
