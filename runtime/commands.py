@@ -181,7 +181,7 @@ def estop(args: argparse.Namespace) -> int:
     either. Imports only the broker client and the config's dataclasses (no plant model):
     the press must be quick to start."""
     import asyncio
-    import secrets
+    import os
     import socket as _socket
 
     from idhil.runtime.broker import topics
@@ -206,7 +206,7 @@ def estop(args: argparse.Namespace) -> int:
             f"would take the {principal} site's session off the broker. Use the e-stop "
             "button's config (estop/estop.toml of `idhil secure init`)")
     by = f"{principal}@{_socket.gethostname()}"
-    press = secrets.token_hex(8)
+    press = os.urandom(8).hex()  # not `secrets`: its import costs more than the press
     identifier = f"idhil-{campaign}-estop-{press}"  # never a site's or the coordinator's
 
     async def send(client: object) -> str:
