@@ -205,6 +205,10 @@ def estop(args: argparse.Namespace) -> int:
             f"estop: this config holds the {principal} site's certificate; pressing with it "
             f"would take the {principal} site's session off the broker. Use the e-stop "
             "button's config (estop/estop.toml of `idhil secure init`)")
+    if args.clear and principal not in ("operator", "estop"):
+        # The broker's ACL would drop the clear without a word (broker.acl).
+        raise ConfigError(f"estop --clear: only the operator and the e-stop button clear a "
+                          f"latch; this config is {principal}'s")
     by = f"{principal}@{_socket.gethostname()}"
     press = os.urandom(8).hex()  # not `secrets`: its import costs more than the press
     identifier = f"idhil-{campaign}-estop-{press}"  # never a site's or the coordinator's

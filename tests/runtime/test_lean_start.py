@@ -45,3 +45,13 @@ def test_the_lean_reader_takes_the_campaign_and_the_broker_access_only(tmp_path)
                    '[realtime]\nbroker = "mqtts://h:8883"\nusername = "estop"\nspin_s = 9.0\n')
     assert read_access(cfg) == ("lab", BrokerAccess(broker="mqtts://h:8883", username="estop"))
     assert read_access(None) == ("case-study", BrokerAccess())
+
+
+def test_a_site_may_not_clear_and_is_told_so_in_one_line(tmp_path, capsys):
+    from idhil.runtime.cli import main
+
+    cfg = tmp_path / "battery.toml"
+    cfg.write_text('[realtime]\nbroker = "mqtt://127.0.0.1:9"\nusername = "battery"\n')
+    assert main(["estop", str(cfg), "--clear"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "only the operator and the e-stop button" in err[0]
