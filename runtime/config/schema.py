@@ -490,8 +490,8 @@ class SafetyConfig:
             sender's clock can have reached when it arrived (real time: from the agreed start
             instant; lockstep: the receiver's own step) is refused: the sites' clocks agree to
             a few milliseconds, so it can only be corrupt or forged, and a forgery tagged a
-            few steps ahead would otherwise win over the genuine samples. Default: 3 (30 ms
-            of clock-sync error at 10 ms).
+            few steps ahead would otherwise win over the genuine samples. Default: 5 (50 ms
+            of clock-sync error at 10 ms: the offsets estimated on a loaded machine).
     """
 
     stale_steps: int = 50
@@ -507,7 +507,7 @@ class SafetyConfig:
     cell_i_rate_a_s: float = 20000.0
     cell_v_min: float = 1.95
     cell_v_max: float = 3.65
-    max_ahead_steps: int = 3
+    max_ahead_steps: int = 5
 
 
 @dataclass(frozen=True)

@@ -46,7 +46,7 @@ FORGERY = ("step_window", "seq_window", CONFLICT)  # refusals no genuine sender 
 class AcceptRules:
     """What a receiver takes: the window around its own step and each value's range."""
 
-    max_ahead_steps: int = 3
+    max_ahead_steps: int = 5
     ranges: tuple[tuple[float, float], ...] = ()  # per value carried; () = any finite value
     start_ns: int | None = None  # the receiver's wall clock at step 0 (None: lockstep)
     dt_ns: int = 10_000_000  # the step

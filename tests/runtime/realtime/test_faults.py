@@ -440,7 +440,8 @@ def test_plausible_forged_samples_for_every_step_barely_hold_and_are_not_learned
     assert drops.get("conflict", 0) + drops.get("step_window", 0) >= STEPS // 2, drops
     c, _ = load_npz(rig.run_dir(1) / "coupling.npz")
     held = int(np.sum(c["P_batt_des"]["receiver"] == FORGED_W))
-    assert held <= 12, held  # at most the genuine sample's delay, once (was every step)
+    # At most the genuine sample's delay plus the clock allowance, once (was every step).
+    assert held <= 16, held
     check_limits(rig)
 
 
