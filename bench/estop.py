@@ -1,14 +1,16 @@
 """How long pressing the e-stop takes: from exec of `idhil estop` to the message delivered.
 
-    python bench/estop.py [--presses N] [--busy N] [--no-publish]
+    python bench/estop.py [--presses N] [--busy N] [--command IDHIL [--name NAME]]
+                          [--no-publish]
 
 A private mosquitto on loopback and a subscriber on the campaign's e-stop topics (in this
 process); `--busy` busy loops beside them (default two: load about twice the cores of the
 2-core test machine, the condition issue 24 names); then N presses (default 20), one
 after the other, each a fresh `idhil estop` process, as an operator's shell would start
 it. A press is timed from just before its exec to the instant the subscriber has the
-message. Writes
-docs/figures/estop.json and .md (bench/figures.py) unless --no-publish.
+message; the CPU time each press process used is recorded too (what load cannot
+stretch). `--command` times another installation's `idhil` (e.g. one before a change).
+Writes docs/figures/estop.json and .md (bench/figures.py) unless --no-publish.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import asyncio
 import json
 import math
 import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -48,17 +51,21 @@ def busy_loops(n: int) -> list[subprocess.Popen]:
     return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
 
 
-async def presses(url: str, campaign: str, n: int) -> list[float]:
+async def presses(url: str, campaign: str, n: int, command: list[str]
+                  ) -> tuple[list[float], list[float]]:
+    """(exec-to-delivered, CPU time of the press process) of n presses, s."""
     from idhil.runtime.broker import topics
     from idhil.runtime.broker.client import make_client
 
     out: list[float] = []
+    cpu: list[float] = []
     async with make_client(url, "bench-estop-listener") as c:
         await c.subscribe(topics.estop(campaign), qos=1)
         for i in range(n):
+            before = resource.getrusage(resource.RUSAGE_CHILDREN)
             t0 = time.perf_counter()
             proc = await asyncio.create_subprocess_exec(
-                *idhil_command(), "estop", "--broker", url, "--campaign", campaign,
+                *command, "estop", "--broker", url, "--campaign", campaign,
                 "--reason", f"bench {i}", stdout=asyncio.subprocess.DEVNULL,
                 stderr=asyncio.subprocess.DEVNULL)
             async with asyncio.timeout(30.0):
@@ -68,17 +75,19 @@ async def presses(url: str, campaign: str, n: int) -> list[float]:
                         out.append(time.perf_counter() - t0)
                         break
             await proc.wait()
-    return out
+            after = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpu.append(after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime)
+    return out, cpu
 
 
-def measure(n: int, busy: int) -> dict[str, Any]:
+def measure(n: int, busy: int, command: list[str]) -> dict[str, Any]:
     from idhil.runtime.broker.mosquitto import Broker
 
     loops = busy_loops(busy)
     try:
         time.sleep(1.0)  # let the load settle
         with Broker() as b:
-            times = asyncio.run(presses(b.url, "bench", n))
+            times, cpu = asyncio.run(presses(b.url, "bench", n, command))
         load1 = os.getloadavg()[0]
     finally:
         for p in loops:
@@ -86,16 +95,18 @@ def measure(n: int, busy: int) -> dict[str, Any]:
             p.wait()
     return {"presses": n, "busy_loops": busy, "cores": os.cpu_count(), "load_1min": load1,
             "median_s": percentile(times, 50), "p99_s": percentile(times, 99),
-            "max_s": max(times), "goal_s": GOAL_S, "times_s": times}
+            "max_s": max(times), "cpu_median_s": percentile(cpu, 50), "goal_s": GOAL_S,
+            "times_s": times, "cpu_s": cpu}
 
 
 def markdown(data: dict[str, Any]) -> str:
     return "\n".join([
-        "| presses | busy loops | cores | load (1 min) | median | p99 | goal |",
-        "|---|---|---|---|---|---|---|",
+        "| presses | busy loops | cores | load (1 min) | median | p99 | goal | CPU per press |",
+        "|---|---|---|---|---|---|---|---|",
         f"| {data['presses']} | {data['busy_loops']} | {data['cores']} | "
         f"{data['load_1min']:.1f} | {data['median_s'] * 1e3:.0f} ms | "
-        f"{data['p99_s'] * 1e3:.0f} ms | <= {data['goal_s'] * 1e3:.0f} ms |",
+        f"{data['p99_s'] * 1e3:.0f} ms | <= {data['goal_s'] * 1e3:.0f} ms | "
+        f"{data['cpu_median_s'] * 1e3:.0f} ms |",
     ])
 
 
@@ -105,14 +116,17 @@ def main() -> int:
     ap.add_argument("--busy", type=int, default=2,
                     help="busy loops beside the presses (default 2: on this 2-core machine, "
                          "with the others' work, load about twice the cores)")
+    ap.add_argument("--command", help="the idhil executable to time (default: this one's)")
+    ap.add_argument("--name", help="publish as docs/figures/NAME (a variant: --command's)")
     ap.add_argument("--no-publish", action="store_true")
     args = ap.parse_args()
-    data = measure(args.presses, args.busy)
+    data = measure(args.presses, args.busy, [args.command] if args.command else idhil_command())
     print(markdown(data))
     if not args.no_publish:
         from figures import publish
 
-        print(publish("estop", data, markdown), file=sys.stderr)
+        print(publish("estop", {**data, "command": args.command or "idhil"}, markdown,
+                      name=args.name), file=sys.stderr)
     return 0
 
 
