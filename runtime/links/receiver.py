@@ -2,7 +2,7 @@
 
 Samples arrive in any order at any time. `offer` refuses what cannot be true, then keeps the
 newest by sequence number (zero-order hold) and counts an older one arriving late as
-reordered. What cannot be true (DESIGN.md, safety invariants):
+reordered. What cannot be true (docs/architecture.md#safety-invariants):
 
 - a step tag ahead of what the sender's clock can have reached when the sample arrived: on
   the wall clock (`start_ns` known) step k begins at start + k dt on every site's clock, so a
