@@ -21,6 +21,7 @@ nav:
   - Models: models.md
   - Configuration reference: configuration.md
   - Architecture: architecture.md
+  - Security: security.md
   - Benchmarks: benchmarks.md
   - Running the benches: benchmarks-running.md
   - Decisions: decisions.md

@@ -8,15 +8,15 @@ its unit (`_w`, `_s`, `_nm`, `_rad_s`, `_ms`, ...).
 from __future__ import annotations
 
 import os
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import tomli_w
 
-from idhil.runtime.config.names import SIGNALS
-from idhil.runtime.config.toml import ConfigError, from_table, to_table
+from idhil.runtime.config.access import BrokerAccess
+from idhil.runtime.config.names import DEFAULT_CAMPAIGN, SIGNALS
+from idhil.runtime.config.toml import ConfigError, from_table, read_toml, to_table
 from idhil.sim.battery_cell import CellParams
 from idhil.sim.driver import DriverParams
 from idhil.sim.electric_machine import MachineParams, generator_default, traction_motor_default
@@ -316,7 +316,7 @@ class IlcConfig:
 
 
 @dataclass(frozen=True)
-class RealtimeConfig:
+class RealtimeConfig(BrokerAccess):
     """Real-time runs: broker, clock, records. Credentials are file paths (`idhil secure
     init` writes them); secrets are read from the files and never logged or recorded.
 
@@ -332,9 +332,18 @@ class RealtimeConfig:
             Default: none.
         cert_file: this machine's client certificate (mqtts). Default: none.
         key_file: the private key of that certificate. Default: none.
-        udp_key_file: the campaign's data-plane key (hex, `idhil secure init` writes one per
-            site): UDP samples carry an HMAC-SHA256 tag made with it; without one UDP is
-            allowed on loopback only. Default: none.
+        udp_key_file: one data-plane key for every link (hex; what `idhil secure init`
+            wrote before it wrote link_keys): the key of each link link_keys does not name.
+            Default: none.
+        link_keys: per coupling signal, the file of its link's key (hex; `idhil secure init`
+            writes each into the folders of the signal's sender and receiver only): samples
+            on either data plane carry an HMAC-SHA256 tag made with it and a receiver takes
+            only those whose tag checks (links.authenticity); without keys UDP is allowed on
+            loopback only. Default: none.
+        allow_unauthenticated: a site that drives a device arms even over a broker that
+            does not know its clients or a data plane without link keys (realtime.trust);
+            for a bed on loopback only. Default: off: a rig is steered only by
+            authenticated principals.
         data_plane: how coupling samples travel: mqtt (through the broker) or udp (peer to
             peer; the control plane stays on MQTT). Default: mqtt.
         udp_ports: [port] per coupling signal, the UDP port its receiver listens on (needed
@@ -367,13 +376,10 @@ class RealtimeConfig:
             watched view's cost to the step; see docs/decisions.md#live-every.
     """
 
-    broker: str = ""
-    username: str = ""
-    password_file: str = ""
-    ca_file: str = ""
-    cert_file: str = ""
-    key_file: str = ""
+    # broker, username, password_file, ca_file, cert_file, key_file: from BrokerAccess
     udp_key_file: str = ""
+    link_keys: dict[str, str] = field(default_factory=dict)
+    allow_unauthenticated: bool = False
     data_plane: str = "mqtt"
     udp_ports: dict[str, int] = field(default_factory=dict)
     udp_hosts: dict[str, str] = field(default_factory=dict)
@@ -474,9 +480,12 @@ class SafetyConfig:
         cell_v_min: [V] a readback below this trips (plausibility). Default: the cell's
             2.0 V with a margin.
         cell_v_max: [V] a readback above this trips. Default: the cell's 3.6 V with a margin.
-        max_ahead_steps: [steps] a coupling sample tagged more steps ahead of the receiver's
-            own step is refused: the sites' clocks agree to a millisecond or two, so it can
-            only be corrupt or forged. Default: our choice.
+        max_ahead_steps: [steps] a coupling sample tagged more steps ahead of what its
+            sender's clock can have reached when it arrived (real time: from the agreed start
+            instant; lockstep: the receiver's own step) is refused: the sites' clocks agree to
+            a few milliseconds, so it can only be corrupt or forged, and a forgery tagged a
+            few steps ahead would otherwise win over the genuine samples. Default: 5 (50 ms
+            of clock-sync error at 10 ms: the offsets estimated on a loaded machine).
     """
 
     stale_steps: int = 50
@@ -492,7 +501,7 @@ class SafetyConfig:
     cell_i_rate_a_s: float = 20000.0
     cell_v_min: float = 1.95
     cell_v_max: float = 3.65
-    max_ahead_steps: int = 10
+    max_ahead_steps: int = 5
 
 
 @dataclass(frozen=True)
@@ -507,7 +516,7 @@ class CampaignConfig:
         out: folder campaigns are written into. Default: runs.
     """
 
-    name: str = "case-study"
+    name: str = DEFAULT_CAMPAIGN
     iterations: int = 15
     out: str = "runs"
 
@@ -608,14 +617,7 @@ def load(path: str | Path | None) -> Config:
             raise ConfigError(f"no built-in config '{name}' (one of {', '.join(presets())})")
         path = PRESETS / f"{name}.toml"
     p = Path(path)
-    try:
-        table = tomllib.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"config file {p} does not exist") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"config file {p} cannot be read: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"config file {p} is not valid TOML: {exc}") from None
+    table = read_toml(p)
     return _paths_from(parse(table, str(p)), p.parent)
 
 

@@ -315,13 +315,30 @@ def test_the_estop_button_raises_and_clears_but_cannot_run_anything(layout, brok
                 await engine.subscribe(t, qos=1)
             await button.publish("idhil/c/control", b'{"cmd": "arm"}', qos=1)
             await button.publish("idhil/c/package/engine", b"x", qos=1)
-            await button.publish("idhil/c/estop/engine", b"forged", qos=1)
             await button.publish("idhil/c/estop/estop", b"stop", qos=1)
+            # Clearing a site's own press removes its retained message: an empty payload.
+            await button.publish("idhil/c/estop/engine", b"", qos=1, retain=True)
             await button.publish("idhil/c/clear", b"clear", qos=1)
-            return await received(engine, expect=2)
+            return await received(engine, expect=3)
 
     assert asyncio.run(scenario()) == [("idhil/c/estop/estop", b"stop"),
+                                       ("idhil/c/estop/engine", b""),
                                        ("idhil/c/clear", b"clear")]
+
+
+def test_a_site_can_neither_clear_a_latch_nor_remove_a_press(layout, broker):
+    # Issue 24: an anonymous {"by": "intruder"} on the clear topic released every site.
+    async def scenario() -> list[tuple[str, bytes]]:
+        async with (client(layout, "battery", "battery") as battery,
+                    client(layout, "engine", "engine") as engine):
+            for t in ("idhil/c/estop/+", "idhil/c/clear", "idhil/c/lease"):
+                await engine.subscribe(t, qos=1)
+            await battery.publish("idhil/c/clear", b'{"by": "intruder", "press": "p"}', qos=1)
+            await battery.publish("idhil/c/estop/estop", b"", qos=1, retain=True)
+            await battery.publish("idhil/c/lease", b"", qos=1, retain=True)
+            return await received(engine, QUIET_S)
+
+    assert asyncio.run(scenario()) == []
 
 
 @pytest.mark.slow  # processes of its own
@@ -358,17 +375,23 @@ def test_a_killed_site_leaves_its_own_last_will_but_cannot_forge_another_sites(l
 def test_secrets_are_readable_by_their_owner_only(layout):
     secrets_ = [layout.ca_key, layout.server_key]
     for p in layout.principals.values():
-        secrets_ += [p.key_file] + ([p.udp_key_file] if p.udp_key_file else [])
+        secrets_ += [p.key_file, *p.link_key_files.values()]
     for path in secrets_:
         assert stat.S_IMODE(path.stat().st_mode) == 0o600, path
 
 
-def test_the_sites_share_one_data_plane_key_that_no_one_else_gets(layout):
-    keys = {p.name: p.udp_key_file for p in layout.principals.values()}
-    assert {n for n, k in keys.items() if k} == {"vehicle", "engine", "battery"}
-    texts = {k.read_text() for k in keys.values() if k}
-    assert len(texts) == 1 and len(bytes.fromhex(texts.pop().strip())) == 32
-    assert not (layout.principals["operator"].folder / "data_plane.key").exists()
+def test_each_link_has_its_own_key_held_by_its_sender_and_receiver_only(layout):
+    # Issue 24: one data_plane.key in every site's folder let the battery lab forge the
+    # vehicle's engine power demand.
+    held = {p.name: set(p.link_key_files) for p in layout.principals.values()}
+    assert held == {"vehicle": {"P_eng_dmd", "P_batt_des", "P_gen", "P_batt"},
+                    "engine": {"P_eng_dmd", "P_gen"}, "battery": {"P_batt_des", "P_batt"},
+                    "operator": set(), "estop": set()}
+    texts = {sig: {layout.principals[n].link_key_files[sig].read_text() for n in held
+                   if sig in held[n]} for sig in held["vehicle"]}
+    assert all(len(t) == 1 for t in texts.values())  # sender and receiver: the same key
+    assert len({t.pop() for t in texts.values()}) == 4  # and no two links share one
+    assert not any((p.folder / "data_plane.key").exists() for p in layout.principals.values())
 
 
 def test_the_snippet_is_a_realtime_section_the_config_loader_accepts(layout):
@@ -377,8 +400,8 @@ def test_the_snippet_is_a_realtime_section_the_config_loader_accepts(layout):
     assert rt.broker == f"mqtts://127.0.0.1:{layout.port}"
     assert (rt.username, rt.password_file) == ("battery", "")
     assert (rt.ca_file, rt.cert_file, rt.key_file, rt.udp_key_file) == (
-        str(battery.ca_file), str(battery.cert_file), str(battery.key_file),
-        str(battery.udp_key_file))
+        str(battery.ca_file), str(battery.cert_file), str(battery.key_file), "")
+    assert rt.link_keys == {sig: str(p) for sig, p in battery.link_key_files.items()}
 
 
 def test_the_broker_config_requires_tls_credentials_and_a_client_certificate(layout):
@@ -418,7 +441,8 @@ def test_the_command_prints_paths_and_never_a_secret(folder, capsys):
     out = capsys.readouterr().out
     assert str(folder) in out and "mosquitto -c" in out
     for name in ("vehicle", "engine", "battery"):
-        assert (folder / name / "data_plane.key").read_text().strip() not in out
+        for key in (folder / name / "links").iterdir():
+            assert key.read_text().strip() not in out
     for name in secure.PRINCIPALS:
         assert "PRIVATE KEY" not in out and (folder / name / f"{name}.key").exists()
 
@@ -506,6 +530,32 @@ def test_an_expired_certificate_is_named_as_such_by_check_and_estop(layout, brok
     assert cli.main(["check", str(cfg), "--probe"]) == 2
     out = capsys.readouterr()
     assert "expired" in out.out and len(out.err.strip().splitlines()) == 1
-    assert cli.main(["estop", str(cfg), "--campaign", "c"]) == 2
+    button = tmp_path / "button.toml"
+    button.write_text(layout.principals["estop"].config_file.read_text()
+                      .replace(str(layout.principals["estop"].cert_file), str(cert))
+                      .replace(str(layout.principals["estop"].key_file), str(key)))
+    assert cli.main(["estop", str(button), "--campaign", "c"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "expired" in err and "Traceback" not in err
+
+
+def test_estop_refuses_a_sites_certificate_rather_than_take_the_sites_session(layout, broker,
+                                                                             capsys):
+    # Issue 24: run with the battery machine's config it took the battery site's client id
+    # (its certificate's name) and kicked the site off the broker.
+    from idhil.runtime import cli
+
+    async def scenario() -> list[tuple[str, bytes]]:
+        async with (client(layout, "battery", "battery") as battery,
+                    client(layout, "operator", "operator") as operator):
+            await operator.subscribe("idhil/c/status/battery", qos=1)
+            code = await asyncio.to_thread(
+                cli.main, ["estop", str(layout.principals["battery"].config_file),
+                           "--campaign", "c"])
+            assert code == 2
+            await battery.publish("idhil/c/status/battery", b"still connected", qos=1)
+            return await received(operator, expect=1)
+
+    assert asyncio.run(scenario()) == [("idhil/c/status/battery", b"still connected")]
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "battery site's certificate" in err[0]

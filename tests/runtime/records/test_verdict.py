@@ -145,3 +145,12 @@ def test_a_degraded_run_is_a_warning_and_an_unreadable_file_is_left_as_it_was(tm
     record_verdict(junk, "engine", 2, "")
     assert junk.read_bytes() == b"not an mcap file at all"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["engine.mcap", "junk.mcap"]
+
+
+def test_a_run_whose_sites_refused_forged_samples_is_not_learned_from():
+    from idhil.runtime.records.verdict import forgery_reason
+
+    assert forgery_reason({"engine": {"range": 2, "reordered": 5}, "vehicle": {}}) == ""
+    why = forgery_reason({"engine": {"conflict": 3, "range": 1}, "battery": {"step_window": 1}})
+    assert why == ("samples no genuine sender makes were refused (battery 1 step_window; "
+                   "engine 3 conflict): not learned from")
