@@ -12,7 +12,7 @@ ITER   ?= 15
 # afresh (some 4 s per worker of the fast layer). __pycache__ is git-ignored.
 unexport PYTHONDONTWRITEBYTECODE
 
-.PHONY: demo test test-fast test-hosts bench lint mosquitto faketime clean
+.PHONY: demo test test-fast test-hosts bench lint mosquitto faketime chromium clean
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -37,12 +37,22 @@ faketime:
 	    $$SUDO apt-get install -y -q faketime libfaketime >/dev/null; }; \
 	fi
 
+# The operator console's browser tests drive Debian's chromium through Playwright (the
+# system browser: Playwright never downloads one here).
+chromium:
+	@if ! command -v chromium >/dev/null 2>&1; then \
+	  echo "installing chromium from apt"; \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  $$SUDO apt-get install -y -q chromium >/dev/null 2>&1 || \
+	  { $$SUDO apt-get update -q >/dev/null && $$SUDO apt-get install -y -q chromium >/dev/null; }; \
+	fi
+
 demo: $(STAMP)
 	$(BIN)/idhil demo --iterations $(ITER)
 
 # Everything: the fast layer, then the subprocess and real-time campaigns, the fault
 # matrix and the multi-host bed one at a time (they keep their own time on the wall clock).
-test: test-fast faketime
+test: test-fast faketime chromium
 	$(BIN)/python -m pytest -q -m slow
 
 # The multi-host bed alone (root: network namespaces; part of `make test` too), ~3 min.

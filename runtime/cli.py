@@ -99,6 +99,15 @@ def _port(text: str) -> int:
     return n
 
 
+def _console_address(text: str) -> object:
+    from idhil.runtime.realtime.console.address import parse
+
+    try:
+        return parse(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def _nonneg_int(text: str) -> int:
     try:
         n = int(text)
@@ -148,6 +157,9 @@ def build_parser() -> argparse.ArgumentParser:
                       help="real time: run iterations back to back, no operator prompt")
     camp.add_argument("--live", type=_port, metavar="PORT",
                       help="real time, local sites: Foxglove live views on PORT, PORT+1, PORT+2")
+    camp.add_argument("--console", type=_console_address, metavar="[ADDR:]PORT",
+                      help="real time: serve the operator console in a browser on ADDR:PORT "
+                           "(default address: loopback); needs idhil[console]")
 
     run = sub.add_parser("run", help="one real-time site process")
     run.add_argument("config", help="TOML config (the same file as the coordinator's)")

@@ -129,10 +129,20 @@ def run_realtime_campaign(camp: Campaign, iterations: int, args: argparse.Namesp
                               "each site's realtime.live_ports (or idhil run --live) decides")
         if live + len(SITES) - 1 > 65535:
             raise ConfigError(f"--live {live}: the sites need {len(SITES)} ports from it")
+    console = getattr(args, "console", None)
+    if console is not None:
+        import importlib.util
+
+        from idhil.runtime.config.toml import ConfigError
+
+        if importlib.util.find_spec("aiohttp") is None:
+            raise ConfigError("--console needs the console's web server: "
+                              "pip install 'idhil[console]'")
     print(f"real-time campaign {camp.root} ({'broker ' + broker if broker else 'local sites'})",
           file=sys.stderr)
     table = LiveTable(tuple(camp.learners))
-    asyncio.run(run_realtime(camp, broker, args.auto, iterations, table, live_port=live))
+    asyncio.run(run_realtime(camp, broker, args.auto, iterations, table, live_port=live,
+                             console=console))
     report = write_report(camp.root)
     result = camp.result()
     result["wall_total_s"] = time.perf_counter() - t0

@@ -169,7 +169,7 @@ def test_runtime_keeps_only_its_entry_points_outside_a_folder():
 @pytest.mark.parametrize("pkg", PACKAGES)
 def test_every_folder_is_a_package_that_says_what_it_holds(pkg):
     for d in [ROOT / pkg, *[p for p in (ROOT / pkg).rglob("*") if p.is_dir()]]:
-        if d.name in ("__pycache__", "dbc", "cycles"):
+        if d.name in ("__pycache__", "dbc", "cycles", "static"):
             continue
         init = d / "__init__.py"
         assert init.is_file(), f"{d} has no __init__.py"

@@ -16,6 +16,8 @@ What lands in DIR:
     <name>/ca.crt, <name>.crt/.key  what principal <name> needs: copy this folder to its machine
     <name>/<name>.toml              the [realtime] keys to merge into its campaign config
     <site>/data_plane.key           the campaign's key authenticating UDP samples (sites only)
+    operator/console.token          the token the operator console's actions need (its
+                                    browser login: `campaign --realtime --console`)
 
 Principals: the three sites (vehicle, engine, battery), the operator (the coordinator) and the
 e-stop button (`idhil estop`: its own certificate, so pressing it never takes over the
@@ -76,6 +78,7 @@ class PrincipalFiles:
     key_file: Path
     config_file: Path  # the [realtime] TOML snippet
     udp_key_file: Path | None = None  # sites: the data plane's key
+    console_token_file: Path | None = None  # the operator: the console's token
     @property
     def username(self) -> str:
         return self.name
@@ -228,6 +231,7 @@ def _plan(root: Path, campaign: str, hosts: tuple[str, ...], port: int) -> Secur
             cert_file=root / name / f"{name}.crt", key_file=root / name / f"{name}.key",
             config_file=root / name / f"{name}.toml",
             udp_key_file=root / name / "data_plane.key" if name in SITES else None,
+            console_token_file=root / name / "console.token" if name == OPERATOR else None,
         )
         for name in PRINCIPALS
     }
@@ -291,6 +295,8 @@ def _write_principals(layout: SecureLayout, ca_key: ec.EllipticCurvePrivateKey,
         _write_public(p.ca_file, ca_pem)
         if p.udp_key_file is not None:
             _write_secret(p.udp_key_file, udp_key)
+        if p.console_token_file is not None:
+            _write_secret(p.console_token_file, secrets.token_hex(32).encode() + b"\n")
         _write_public(p.config_file, _snippet(layout, p).encode())
 
 
@@ -509,6 +515,8 @@ def _snippet(layout: SecureLayout, p: PrincipalFiles) -> str:
     }
     if p.udp_key_file is not None:
         rt["udp_key_file"] = str(p.udp_key_file)
+    if p.console_token_file is not None:
+        rt["console_token_file"] = str(p.console_token_file)
     table = {"realtime": rt}
     head = (f"# Broker access of '{p.name}', written by `idhil secure init`: merge into its\n"
             "# campaign config. Paths are absolute; edit them if you move this folder.\n")

@@ -371,6 +371,9 @@ class RealtimeConfig:
             them). Default: 5, 20 Hz at 10 ms: enough to watch, and a watched live view
             then adds 0-10 us (median) to the vehicle's step instead of 170-270 us
             (bench/live.py).
+        console_token_file: file holding the operator console's token (`idhil secure init`
+            writes operator/console.token): actions on the console need it. Default: a
+            token made in the campaign folder (console.token, readable by its owner only).
     """
 
     broker: str = ""
@@ -396,6 +399,7 @@ class RealtimeConfig:
     live_ports: dict[str, int] = field(default_factory=dict)
     live_host: str = "127.0.0.1"
     live_every: int = 5
+    console_token_file: str = ""
 
 
 @dataclass(frozen=True)

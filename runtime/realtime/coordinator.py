@@ -32,7 +32,6 @@ import asyncio
 import contextlib
 import json
 import logging
-import socket
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -51,6 +50,7 @@ from idhil.runtime.config.schema import dumps
 from idhil.runtime.links.envelope import DropCounter
 from idhil.runtime.links.schedule import LinkSchedule
 from idhil.runtime.realtime import messages, run_plan
+from idhil.runtime.realtime.console.address import ConsoleAddress
 from idhil.runtime.realtime.operator import Operator
 from idhil.runtime.realtime.progress import ProgressLine
 from idhil.runtime.records.assemble import assemble
@@ -79,6 +79,10 @@ class Coordinator:
     refused: DropCounter = field(default_factory=DropCounter)
     last_error: str = ""  # why the broker connection failed last
     progress_line: ProgressLine = field(default_factory=ProgressLine)
+    # What the console shows beyond the above: each site's newest clock offset and the run
+    # under way (the iteration armed or running; None between runs).
+    clock_offsets: dict[str, clock_sync.OffsetEstimate] = field(default_factory=dict)
+    run_under_way: int | None = None
 
     @property
     def name(self) -> str:
@@ -88,6 +92,7 @@ class Coordinator:
         self.connected = asyncio.Event()
         self.connection_lost_at: float | None = None
         link = asyncio.create_task(self._connection())
+        self.operator.on_line = self.changed.set  # an abort from the console is seen at once
         self.operator.start()
         try:
             await self._wait_connected(30.0)
@@ -104,7 +109,11 @@ class Coordinator:
                     break
                 if self.estop is not None:
                     continue  # an e-stop came while the prompt waited: clear it first
-                summary = await self.iterate(m)
+                self.run_under_way = m
+                try:
+                    summary = await self.iterate(m)
+                finally:
+                    self.run_under_way = None
                 if progress is not None:
                     progress(Progress(summary, total))
         finally:
@@ -127,7 +136,7 @@ class Coordinator:
                 self.operator.say("campaign stopped by the operator")
                 return False
             await self.publish(topics.clear(self.name), json.dumps(
-                {"by": f"operator@{socket.gethostname()}"}), qos=1)
+                {"by": self.operator.who}), qos=1)
             await self._wait_for(lambda: self.estop is None and not self._sites_estopped(),
                                  timeout_s=10.0)
         return True
@@ -258,6 +267,7 @@ class Coordinator:
                 samples.append(clock_sync.OffsetSample(pong.t1, pong.t2, pong.t3, t4))
             if samples:
                 out[site] = clock_sync.estimate(samples)
+        self.clock_offsets.update(out)
         return out
 
     # -- one iteration ---------------------------------------------------------------------
@@ -394,8 +404,10 @@ class Coordinator:
             if st.get("state") in ("aborted", "error", "estopped") and \
                     st.get("iteration", m) == m:
                 return f"site {s} aborted: {st.get('detail')}"
-        if self.operator.abort_requested():
-            return "aborted by the operator"
+        abort = self.operator.abort_requested()
+        if abort is not None:
+            self.operator.record("abort", abort.by, iteration=m)
+            return f"aborted by the operator ({abort.by})"
         if self.estop is not None:
             return f"emergency stop by {self.estop.principal}: {self.estop.reason}"
         if self.connection_lost_at is not None and self.connection_lost_at > armed_at:
@@ -425,15 +437,29 @@ class Coordinator:
 
 async def run_realtime(camp: Campaign, broker: str | None, auto: bool, iterations: int,
                        progress: Callable[[Progress], None] | None,
-                       config_path: Path | None = None, live_port: int | None = None) -> None:
+                       config_path: Path | None = None, live_port: int | None = None,
+                       console: ConsoleAddress | None = None) -> None:
     """Run a real-time campaign; without a broker, start a private one and the three sites
-    (with live views on live_port, live_port + 1, ... if given)."""
+    (with live views on live_port, live_port + 1, ... if given); with `console`, serve the
+    operator console there while it runs."""
     from idhil.runtime.broker.mosquitto import Broker
     from idhil.runtime.realtime.site_launcher import SiteLauncher
 
-    operator = Operator(auto)
+    operator = Operator(auto, camp.root / "operator.jsonl" if camp.persist else None)
+
+    async def coordinate(url: str) -> None:
+        coord = Coordinator(camp, url, operator)
+        if console is None:
+            await coord.main(iterations, progress)
+            return
+        from idhil.runtime.realtime.console.app import serve_coordinator
+
+        async with serve_coordinator(coord, iterations + 1, console) as page:
+            operator.say(f"operator console: {page}")
+            await coord.main(iterations, progress)
+
     if broker:
-        await Coordinator(camp, broker, operator).main(iterations, progress)
+        await coordinate(broker)
         return
     with Broker() as b:
         cfg_file = camp.root / "campaign.toml"
@@ -441,7 +467,7 @@ async def run_realtime(camp: Campaign, broker: str | None, auto: bool, iteration
             for site, url in sites.live_urls(camp.cfg.realtime.live_host).items():
                 operator.say(f"live view of {site}: {url} (Foxglove: Open connection -> "
                              "Foxglove WebSocket)")
-            await Coordinator(camp, b.url, operator).main(iterations, progress)
+            await coordinate(b.url)
 
 
 async def answer_to(pongs: asyncio.Queue, site: str, ping_id: int, timeout_s: float

@@ -381,6 +381,16 @@ def test_the_snippet_is_a_realtime_section_the_config_loader_accepts(layout):
         str(battery.udp_key_file))
 
 
+def test_the_operator_gets_a_console_token_its_config_names(layout):
+    op = layout.principals[secure.OPERATOR]
+    assert op.console_token_file is not None
+    assert stat.S_IMODE(op.console_token_file.stat().st_mode) == 0o600
+    assert config.load(op.config_file).realtime.console_token_file == str(op.console_token_file)
+    assert len(bytes.fromhex(op.console_token_file.read_text().strip())) == 32
+    assert all(p.console_token_file is None for n, p in layout.principals.items()
+               if n != secure.OPERATOR)
+
+
 def test_the_broker_config_requires_tls_credentials_and_a_client_certificate(layout):
     lines = set(layout.mosquitto_conf.read_text().splitlines())
     assert {f"listener {layout.port} 127.0.0.1", "allow_anonymous false",
