@@ -5,6 +5,8 @@
 const $ = (id) => document.getElementById(id);
 let session = null;   // {principal, csrf} once logged in
 let last = null;      // the newest snapshot
+// What the page has taken in and how long drawing it took (bench/console.py reads it).
+window.consoleStats = { messages: 0, renderMs: 0, maxRenderMs: 0 };
 const COLORS = ["#0b5cad", "#c8102e", "#1b6e2a", "#a15c00", "#6a3d9a", "#00838f", "#555"];
 
 function fmt(x, digits = 3) { return x === null || x === undefined ? "–" : Number(x).toFixed(digits); }
@@ -196,7 +198,12 @@ async function act(action) {
 
 function connect() {
   const es = new EventSource("/api/events");
-  es.onmessage = (ev) => render(JSON.parse(ev.data));
+  es.onmessage = (ev) => {
+    const t0 = performance.now();
+    render(JSON.parse(ev.data));
+    const st = window.consoleStats, ms = performance.now() - t0;
+    st.messages += 1; st.renderMs = ms; st.maxRenderMs = Math.max(st.maxRenderMs, ms);
+  };
   es.onerror = () => { $("link").textContent = "console unreachable: retrying"; $("link").className = "pill down"; };
 }
 

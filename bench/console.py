@@ -1,0 +1,337 @@
+"""The operator console, measured: how long an action on the page takes to reach the
+coordinator, how fast an e-stop from the page puts the stand-ins in their safe state beside
+`idhil estop`, and whether the live view keeps up with a 100 Hz run without growing memory.
+Also makes docs/console.png (the page during a run) and publishes docs/figures/console.*.
+
+    python bench/console.py [--requests N] [--rounds N] [--soak-s S] [--only PART]
+
+latency  a real Coordinator with its broker session (real mosquitto), the console on
+         loopback, a client in another thread: per action, the time from sending the HTTP
+         request to the coordinator's Operator holding the line (abort, stop), or to the
+         e-stop message reaching a subscriber on the broker (estop).
+estop    a campaign on the stand-ins (--auto): in alternate runs, an e-stop from the console
+         or from `idhil estop` (a new process, as an operator runs it), each cleared from the
+         console; the time from the press to each stand-in logging its safe set point.
+soak     one long run at 100 Hz with the page open in chromium: the coordinator's resident
+         memory and the page's JS heap, sampled every 2 s; the snapshots the page drew.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import logging
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path[:0] = [str(ROOT), str(ROOT / "bench")]
+
+
+def _q(xs: list[float], p: float) -> float:
+    xs = sorted(xs)
+    return xs[min(len(xs) - 1, int(round(p / 100 * (len(xs) - 1))))]
+
+
+def summary(ms: list[float]) -> dict[str, float]:
+    return {"n": len(ms), "p50_ms": _q(ms, 50), "p99_ms": _q(ms, 99), "max_ms": max(ms)}
+
+
+# --- latency ---------------------------------------------------------------------------------
+
+
+def latency(requests: int) -> dict[str, Any]:
+    from aiohttp import ClientSession, CookieJar
+
+    from idhil.runtime.broker.client import make_client
+    from idhil.runtime.broker.mosquitto import Broker
+    from idhil.runtime.campaign.campaign import Campaign
+    from idhil.runtime.config import schema as config
+    from idhil.runtime.realtime.console.address import ConsoleAddress
+    from idhil.runtime.realtime.console.app import make_app, serve
+    from idhil.runtime.realtime.coordinator import Coordinator
+    from idhil.runtime.realtime.operator import Operator
+
+    token = "b" * 64
+    logging.getLogger("idhil").setLevel(logging.ERROR)  # each press would log a warning
+    camp = Campaign.in_memory(config.with_overrides(config.default(), window=(0.0, 2.0)))
+    out: dict[str, list[float]] = {"abort": [], "stop": [], "estop": []}
+
+    def client(url: str, sent: list[int], ready: threading.Event, go: asyncio.Queue,
+               loop_box: list) -> None:
+        async def run() -> None:
+            loop_box.append(asyncio.get_running_loop())
+            async with ClientSession(cookie_jar=CookieJar(unsafe=True)) as s:
+                origin = {"Origin": url.rstrip("/")}
+                r = await s.post(url + "api/login", json={"token": token, "name": "bench"},
+                                 headers=origin)
+                csrf = (await r.json())["session"]["csrf"]
+                ready.set()
+                while True:
+                    action = await go.get()
+                    if action is None:
+                        return
+                    sent.append(time.perf_counter_ns())
+                    r = await s.post(url + "api/action", json={
+                        "action": action, "id": os.urandom(8).hex()},
+                        headers=origin | {"X-Idhil-Csrf": csrf})
+                    assert r.status == 200, await r.text()
+
+        asyncio.run(run())
+
+    async def scenario(broker: str) -> None:
+        op = Operator(False)
+        coord = Coordinator(camp, broker, op)
+        coord.connected = asyncio.Event()
+        coord.connection_lost_at = None
+        link = asyncio.create_task(coord._connection())
+        await coord._wait_connected(10.0)
+        for s in ("vehicle", "engine", "battery"):
+            coord.status[s] = {"site": s, "state": "running"}
+        coord.run_under_way = 1
+        arrived: list[int] = []
+        op.on_line = lambda: arrived.append(time.perf_counter_ns())
+        async with serve(make_app(coord, 3, token), ConsoleAddress("127.0.0.1", 0)) as url, \
+                make_client(broker, "bench-listener") as listener:
+            await listener.subscribe(f"idhil/{coord.name}/estop/+", qos=1)
+            seen: asyncio.Queue = asyncio.Queue()
+
+            async def listen() -> None:
+                async for _ in listener.messages:
+                    seen.put_nowait(time.perf_counter_ns())
+
+            reader = asyncio.create_task(listen())
+            sent: list[int] = []
+            ready, box = threading.Event(), []
+            go: asyncio.Queue = asyncio.Queue()
+            t = threading.Thread(target=client, args=(url, sent, ready, go, box), daemon=True)
+            t.start()
+            await asyncio.to_thread(ready.wait, 30)
+            for action in ("abort", "stop", "estop"):
+                for _ in range(requests):
+                    n = len(sent)
+                    box[0].call_soon_threadsafe(go.put_nowait, action)
+                    if action == "estop":
+                        t_seen = await asyncio.wait_for(seen.get(), 10)
+                        coord.estop = None  # unlatched for the next press (no site here)
+                    else:
+                        while len(arrived) <= n:
+                            await asyncio.sleep(0.0005)
+                        t_seen = arrived[n]
+                        op.pending.clear()
+                    while len(sent) <= n:
+                        await asyncio.sleep(0.0005)
+                    out[action].append((t_seen - sent[n]) / 1e6)
+            box[0].call_soon_threadsafe(go.put_nowait, None)
+            await asyncio.to_thread(t.join, 30)
+            reader.cancel()
+        link.cancel()
+
+    with Broker() as b:
+        asyncio.run(scenario(b.url))
+    return {a: summary(v) for a, v in out.items()}
+
+
+# --- e-stop side by side, the screenshot -----------------------------------------------------
+
+
+def first_safe_after(log: Path, name: str, t_ns: int) -> float | None:
+    """[ms] from t_ns to the first safe (0) set point `name` the stand-in logged after it."""
+    for line in log.read_text().splitlines():
+        row = json.loads(line)
+        if row.get("name") == name and row["t_s"] * 1e9 >= t_ns and row["value"] == 0.0:
+            return (row["t_s"] * 1e9 - t_ns) / 1e6
+    return None
+
+
+def estop(rounds: int, screenshot: Path | None) -> dict[str, Any]:
+    from tests.runtime.realtime.console.rig import (
+        CHROMIUM,
+        CHROMIUM_ARGS,
+        IDHIL,
+        ConsoleClient,
+        console_campaign,
+        wait_for,
+    )
+
+    times: dict[str, dict[str, list[float]]] = {
+        "console": {"dyno": [], "cycler": []}, "idhil estop": {"dyno": [], "cycler": []}}
+    with tempfile.TemporaryDirectory(prefix="idhil-bench-console-") as tmp, \
+            console_campaign(Path(tmp), iterations=2 * rounds + 1, window_s=6.0,
+                             auto=True) as rig:
+        op = ConsoleClient(rig.url)
+        op.login(rig.token, "bench")
+
+        def under_way(m: int) -> bool:
+            run = rig.state()["run"]
+            return bool(run and run["iteration"] == m and run["phase"] == "running"
+                        and run["k"] > 150)
+
+        wait_for(lambda: len(rig.state()["iterations"]) >= 2, 180, "runs 0 and 1")
+        if screenshot is not None:
+            from playwright.sync_api import sync_playwright
+
+            with sync_playwright() as p:
+                browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+                page = browser.new_page(viewport={"width": 1280, "height": 1000})
+                page.goto(rig.url)
+                wait_for(lambda: under_way(2), 120, "run 2 under way")
+                time.sleep(1.5)  # the page has drawn the run's progress
+                page.screenshot(path=str(screenshot), full_page=True)
+                browser.close()
+        for r in range(2 * rounds):
+            m = 2 + r
+            how = "console" if r % 2 == 0 else "idhil estop"
+            wait_for(lambda m=m: under_way(m), 120, f"run {m} under way")
+            t0 = time.time_ns()
+            if how == "console":
+                status, message = op.act("estop", reason="bench")
+                assert status == 200, message
+            else:
+                subprocess.run([*IDHIL, "estop", "--broker", rig.broker.url, "--campaign",
+                                "console", "--reason", "bench"], check=True,
+                               capture_output=True, timeout=60)
+            wait_for(lambda m=m: len(rig.state()["iterations"]) > m, 120, f"run {m} aborted")
+            time.sleep(0.5)  # the stand-ins' logs are written line by line
+            for device, name in (("dyno", "torque_nm"), ("cycler", "current_a")):
+                ms = first_safe_after(rig.logs[device], name, t0)
+                assert ms is not None, (how, device)
+                times[how][device].append(ms)
+            latch = rig.state()["estop"]
+            status, message = op.act("clear", ack=latch["id"])
+            assert status == 200, message
+        status, message = op.act("stop")
+        rig.coordinator.wait(timeout=120)
+    return {how: {d: summary(v) for d, v in devs.items()} for how, devs in times.items()}
+
+
+# --- the live view over a long run -----------------------------------------------------------
+
+
+def rss_kib(pid: int) -> int:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1])
+    return 0
+
+
+def soak(seconds: float) -> dict[str, Any]:
+    from playwright.sync_api import sync_playwright
+
+    from tests.runtime.realtime.console.rig import (
+        CHROMIUM,
+        CHROMIUM_ARGS,
+        console_campaign,
+        wait_for,
+    )
+
+    samples = []
+    with tempfile.TemporaryDirectory(prefix="idhil-bench-soak-") as tmp, \
+            console_campaign(Path(tmp), iterations=0, window_s=seconds, auto=True) as rig, \
+            sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        page = browser.new_page()
+        cdp = page.context.new_cdp_session(page)
+        cdp.send("Performance.enable")
+        page.goto(rig.url)
+        wait_for(lambda: (rig.state()["run"] or {}).get("phase") == "running", 120,
+                 "the run under way")
+        t0 = time.monotonic()
+        while rig.coordinator.poll() is None:
+            run = rig.state()["run"]
+            if run is None:
+                break
+            metrics = {m["name"]: m["value"] for m in cdp.send("Performance.getMetrics")
+                       ["metrics"]}
+            stats = page.evaluate("() => window.consoleStats")
+            samples.append({"t_s": time.monotonic() - t0, "k": run["k"],
+                            "coordinator_rss_kib": rss_kib(rig.coordinator.pid),
+                            "js_heap_kib": metrics.get("JSHeapUsedSize", 0) / 1024,
+                            "messages": stats["messages"], "render_ms": stats["maxRenderMs"]})
+            time.sleep(2.0)
+        browser.close()
+        rig.coordinator.wait(timeout=120)
+    half = [s for s in samples if s["t_s"] >= samples[-1]["t_s"] / 2]
+
+    def growth(key: str) -> dict[str, float]:
+        first, last = half[0][key], half[-1][key]
+        return {"at_half_kib": first, "at_end_kib": last, "max_kib": max(s[key] for s in samples)}
+
+    span = samples[-1]["t_s"] - samples[0]["t_s"]
+    return {"run_s": seconds, "sampled_s": span, "samples": len(samples),
+            "coordinator_rss": growth("coordinator_rss_kib"), "js_heap": growth("js_heap_kib"),
+            "snapshots_per_s": (samples[-1]["messages"] - samples[0]["messages"]) / span,
+            "max_render_ms": samples[-1]["render_ms"]}
+
+
+# --- the table -------------------------------------------------------------------------------
+
+
+def markdown(data: dict[str, Any]) -> str:
+    lines = [f"Measured {data['when']} on {data['machine']}.", ""]
+    lat = data.get("latency")
+    if lat:
+        lines += ["| action | requests | p50 ms | p99 ms | max ms |", "|---|---|---|---|---|"]
+        for a, s in lat.items():
+            lines.append(f"| {a} | {s['n']} | {s['p50_ms']:.1f} | {s['p99_ms']:.1f} | "
+                         f"{s['max_ms']:.1f} |")
+        lines.append("")
+    es = data.get("estop")
+    if es:
+        lines += ["| e-stop from | device | presses | p50 ms to safe | max ms to safe |",
+                  "|---|---|---|---|---|"]
+        for how, devs in es.items():
+            for d, s in devs.items():
+                lines.append(f"| {how} | {d} | {s['n']} | {s['p50_ms']:.0f} | "
+                             f"{s['max_ms']:.0f} |")
+        lines.append("")
+    sk = data.get("soak")
+    if sk:
+        c, j = sk["coordinator_rss"], sk["js_heap"]
+        lines += ["| live view over one run | value |", "|---|---|",
+                  f"| run at 100 Hz | {sk['run_s']:.0f} s ({sk['samples']} samples) |",
+                  f"| coordinator RSS at half / end / max | {c['at_half_kib'] / 1024:.1f} / "
+                  f"{c['at_end_kib'] / 1024:.1f} / {c['max_kib'] / 1024:.1f} MiB |",
+                  f"| page JS heap at half / end / max | {j['at_half_kib'] / 1024:.2f} / "
+                  f"{j['at_end_kib'] / 1024:.2f} / {j['max_kib'] / 1024:.2f} MiB |",
+                  f"| snapshots drawn per second | {sk['snapshots_per_s']:.1f} |",
+                  f"| longest draw of one snapshot | {sk['max_render_ms']:.1f} ms |"]
+    return "\n".join(lines)
+
+
+def main() -> int:
+    from figures import publish
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--requests", type=int, default=300)
+    ap.add_argument("--rounds", type=int, default=3, help="e-stops of each kind")
+    ap.add_argument("--soak-s", type=float, default=120.0)
+    ap.add_argument("--only", choices=("latency", "estop", "soak"))
+    args = ap.parse_args()
+    load = os.getloadavg()
+    data: dict[str, Any] = {
+        "when": time.strftime("%Y-%m-%d", time.gmtime()),
+        "machine": f"{os.cpu_count()} cores, load average {load[0]:.1f} at the start"}
+    if args.only in (None, "latency"):
+        data["latency"] = latency(args.requests)
+        print(json.dumps(data["latency"]), file=sys.stderr)
+    if args.only in (None, "estop"):
+        data["estop"] = estop(args.rounds, ROOT / "docs" / "console.png")
+        print(json.dumps(data["estop"]), file=sys.stderr)
+    if args.only in (None, "soak"):
+        data["soak"] = soak(args.soak_s)
+        print(json.dumps(data["soak"]), file=sys.stderr)
+    if args.only is None:
+        print(publish("console", data, markdown))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,142 @@
+"""The console as an operator uses it, in Debian's chromium driven by Playwright: a campaign
+on the stand-ins is watched, started, aborted, e-stopped, refused a start while latched,
+cleared, resumed and stopped from the page, one run started from the terminal between them;
+what the page shows (site rows, the iteration table and plot) is checked against the
+campaign's records (state.json, operator.jsonl)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from tests.runtime.realtime.console.rig import CHROMIUM, CHROMIUM_ARGS, console_campaign
+
+pytestmark = pytest.mark.slow  # a real-time campaign and a browser
+
+playwright = pytest.importorskip("playwright.sync_api")
+
+SITES_READY = """() => { const rows = [...document.querySelectorAll('#sites tbody tr')];
+  return rows.length === 3 &&
+    rows.every(r => r.querySelector('[data-field=state]').textContent === 'ready'); }"""
+ROWS = "n => document.querySelectorAll('#iterations tbody tr').length === n"
+RUNNING = """m => { const t = document.getElementById('run-text').textContent;
+  const got = t.match(/^run (\\d+): step (\\d+)\\//);
+  return got && +got[1] === m && +got[2] > 100; }"""
+
+LATCHED_EVERYWHERE = """() => [...document.querySelectorAll('#sites [data-field=estop]')]
+  .every(c => c.textContent.startsWith('latched by operator'))"""
+WAITING = "w => document.getElementById('waiting').textContent.includes(w)"
+# What a page script could send with the session's own CSRF token, past the disabled button.
+FORCED_START = """async () => { const r = await fetch('/api/action', {method: 'POST',
+  headers: {'Content-Type': 'application/json', 'X-Idhil-Csrf': session.csrf},
+  body: JSON.stringify({action: 'start', id: 'forced-start-1'})});
+  return [r.status, (await r.json()).message]; }"""
+
+
+def site_rows(page) -> dict[str, dict[str, str]]:
+    return page.evaluate("""() => Object.fromEntries(
+      [...document.querySelectorAll('#sites tbody tr')].map(r => [r.dataset.site,
+        Object.fromEntries([...r.cells].map(c => [c.dataset.field, c.textContent]))]))""")
+
+
+def iteration_rows(page) -> list[dict[str, str]]:
+    return page.evaluate("""() => [...document.querySelectorAll('#iterations tbody tr')]
+      .map(r => Object.fromEntries(
+        [...r.cells].map(c => [c.dataset.field, c.textContent])))""")
+
+
+def click(page, selector: str) -> str:
+    """Click an action button once it is enabled; the page's answer line after it."""
+    page.wait_for_selector(f"{selector}:not([disabled])", timeout=60_000)
+    page.click(selector)
+    page.wait_for_function("() => document.getElementById('answer').textContent !== ''")
+    text = page.text_content("#answer")
+    page.evaluate("() => { document.getElementById('answer').textContent = ''; }")
+    return text
+
+
+@pytest.mark.timeout(300)
+def test_an_operator_runs_a_campaign_from_the_page_and_the_page_matches_the_records(tmp_path):
+    with console_campaign(tmp_path, iterations=5) as rig, playwright.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        page = browser.new_page(viewport={"width": 1280, "height": 900})
+        page.goto(rig.url)
+        page.wait_for_function(SITES_READY, timeout=60_000)
+        # Read-only until logged in: every action disabled, and said so.
+        assert page.is_visible("#readonly") and page.is_disabled("#start")
+        assert page.is_disabled("#estop")
+        page.fill("#name", "anna")
+        page.fill("#token", rig.token)
+        page.click("#login-button")
+        page.wait_for_selector("#principal:not([hidden])")
+        assert "operator:anna@127.0.0.1" in page.text_content("#principal")
+
+        assert click(page, "#start").startswith("start: run 0 starts (200)")
+        page.wait_for_function(RUNNING, arg=0, timeout=60_000)
+        running = site_rows(page)
+        assert all(r["armed"] == "yes" for r in running.values()), running
+        assert all(r["offset"].endswith(" ms") and r["step"] != "–" for r in running.values())
+        page.wait_for_function(ROWS, arg=1, timeout=60_000)
+
+        page.wait_for_function(SITES_READY, timeout=60_000)
+        rig.type("")  # run 1 from the terminal: both work in one campaign
+        page.wait_for_function(RUNNING, arg=1, timeout=60_000)
+        assert click(page, "#abort").startswith("abort: run 1 is being aborted (200)")
+        page.wait_for_function(ROWS, arg=2, timeout=60_000)
+
+        assert click(page, "#start").startswith("start: run 2 starts")
+        page.wait_for_function(RUNNING, arg=2, timeout=60_000)
+        page.fill("#estop-reason", "smoke test from the browser")
+        assert click(page, "#estop").startswith("estop: emergency stop sent (200)")
+        page.wait_for_selector("#latch:not([hidden])")
+        assert page.text_content("#latch-principal") == "operator"
+        assert page.text_content("#latch-reason") == "smoke test from the browser"
+        page.wait_for_function(ROWS, arg=3, timeout=60_000)
+        page.wait_for_function(LATCHED_EVERYWHERE, timeout=30_000)
+        # No start while latched: the button says why, and the API refuses one sent anyway.
+        assert page.is_disabled("#start")
+        assert "emergency stop is latched" in page.get_attribute("#start", "title")
+        refused = page.evaluate(FORCED_START)
+        assert refused[0] == 409 and "latched" in refused[1]
+        # A clear needs the cause acknowledged.
+        page.wait_for_function(WAITING, arg="cleared")
+        assert page.is_disabled("#clear")
+        page.check("#ack")
+        assert click(page, "#clear").startswith("clear: emergency stop cleared (200)")
+        page.wait_for_selector("#latch", state="hidden", timeout=30_000)
+        page.wait_for_function(SITES_READY, timeout=60_000)
+
+        assert click(page, "#start").startswith("start: run 3 starts")  # resumed
+        page.wait_for_function(ROWS, arg=4, timeout=60_000)
+        page.wait_for_function(WAITING, arg="start")
+        shown = iteration_rows(page)
+        plotted = json.loads(page.get_attribute("#plot-e", "data-points"))
+        deviation = json.loads(page.get_attribute("#plot-ref", "data-points"))
+        assert click(page, "#stop").startswith("stop: the campaign stops (200)")
+        rig.coordinator.wait(timeout=60)
+        browser.close()
+
+    assert rig.coordinator.returncode == 0
+    records = rig.records()["iterations"]
+    assert [r["aborted"] for r in records] == [False, True, True, False]
+    assert records[1]["reason"].startswith("aborted by the operator (operator:anna@")
+    assert "emergency stop by operator" in records[2]["reason"]
+    # The page's table and plots are the records'.
+    assert [r["index"] for r in shown] == ["0", "1", "2", "3"]
+    for row, rec in zip(shown, records, strict=True):
+        if rec["aborted"]:
+            assert row["outcome"] == "aborted: " + rec["reason"]
+        else:
+            assert row["E_ratio"] == f"{rec['E_ratio']:.4f}" and row["outcome"] == "complete"
+    assert plotted["E/E0"] == [[r["index"], r["E_ratio"]] for r in records if not r["aborted"]]
+    base = records[0]["reference_rms"]["P_batt"]
+    assert deviation["P_batt"] == pytest.approx(
+        [[r["index"], 100 * r["reference_rms"]["P_batt"] / base] for r in records
+         if not r["aborted"]])
+    # Every action is in the campaign's records with who did it.
+    log = [(e["action"], e["by"].split("@")[0]) for e in rig.operator_log()]
+    anna = "operator:anna"
+    assert log == [("login", anna), ("start", anna), ("start", "operator"), ("abort", anna),
+                   ("start", anna), ("estop", anna), ("refused", anna), ("clear", anna),
+                   ("start", anna), ("stop", anna)]
