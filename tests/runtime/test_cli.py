@@ -98,6 +98,8 @@ BAD = [
      "--live serves the sites this command starts"),
     (["campaign", "--realtime", "--live", "65535"], "the sites need 3 ports"),
     (["campaign", "builtin:nope"], "no built-in config 'nope' (one of paper"),
+    (["campaign", "--realtime", "--console", "lab-pc:8080"], "'lab-pc' is not an IP address"),
+    (["campaign", "--realtime", "--console", "99999"], "port 99999 is not in 1..65535"),
 ]
 
 
@@ -154,3 +156,16 @@ def test_a_site_whose_live_view_port_is_taken_exits_2_with_one_line(tmp_path, ca
     err = capsys.readouterr().err.strip()
     assert code == 2 and err.count("\n") == 0, err
     assert f"live view on 127.0.0.1:{port}" in err and "in use" in err
+
+
+def test_a_console_whose_port_is_taken_exits_2_with_one_line(tmp_path, capsys):
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        code = cli.main(["campaign", "--realtime", "--broker", "mqtt://127.0.0.1:1",
+                         "--window", "0:2", "--console", str(port), "--out",
+                         str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and err[-1].startswith("idhil: error: "), err
+    assert f"console cannot listen on 127.0.0.1:{port}" in err[-1] and "in use" in err[-1]

@@ -1,7 +1,8 @@
 """An action from the console, carried out as the terminal or `idhil estop` would: start,
 abort and stop go to the Operator as the lines a terminal would give (`Enter`, `a`, `q`), so
-one prompt takes whichever comes first; a clear goes to the clear prompt (or, with --auto,
-onto the clear topic, as `idhil estop --clear` does); an e-stop is published on the
+one prompt takes whichever comes first; a clear answers the clear prompt when the campaign
+waits at it, else it goes onto the clear topic as `idhil estop --clear` sends it (with --auto,
+or an e-stop that came while the start prompt waited); an e-stop is published on the
 operator's own e-stop topic through the coordinator's broker session. Everything the page
 does is thus done with the operator's MQTT identity and nothing more.
 
@@ -74,9 +75,9 @@ async def perform(coord: Coordinator, action: str, body: dict[str, Any], by: str
         op.record("refused", by, request="clear", why="acknowledged another e-stop")
         return Outcome(409, f"the cause acknowledged is not the one latched now (by "
                             f"{held.principal}: {held.reason}); read it again")
-    if op.auto:
+    if op.waiting == "clear":
+        op.submit("clear", by)  # the prompt publishes it, as for a typed clear
+    else:
         await coord.publish(topics.clear(coord.name), json.dumps({"by": by}), qos=1)
         op.record("clear", by, cause=f"by {held.principal}: {held.reason}")
-    else:
-        op.submit("clear", by)  # the prompt publishes it, as for a typed clear
     return Outcome(200, "emergency stop cleared")

@@ -6,8 +6,9 @@ and `idhil estop`, read from the coordinator (so the page's buttons and the API 
     abort   a run is under way
     stop    the campaign goes on (the stop is taken at the next prompt, as a typed `q`)
     estop   always, while the coordinator has its broker session (the operator's identity)
-    clear   an e-stop is latched and, at the terminal's pace, the campaign asks for the clear
-            (with --auto: whenever one is latched); the request names the latch it clears
+    clear   an e-stop is latched and no run is still ending; the request names the latch it
+            clears (at the clear prompt it answers the prompt, else it is sent as
+            `idhil estop --clear` sends it)
 """
 
 from __future__ import annotations
@@ -100,8 +101,8 @@ def refusal(coord: Coordinator, action: str) -> str:
             return "no emergency stop is latched"
         if "clear" in queued:
             return "a clear is already on its way"
-        if not op.auto and op.waiting != "clear":
-            return "the campaign asks for the clear once the run under way has ended"
+        if coord.run_under_way is not None:
+            return f"run {coord.run_under_way} is still ending: clear the e-stop once it has"
         return ""
     return ""  # estop
 

@@ -289,7 +289,9 @@ def test_no_start_while_an_estop_is_latched_and_a_clear_needs_its_cause_acknowle
             await asyncio.sleep(0)
             got = {"start": await c.act(csrf, action="start")}
             start.cancel()
+            c.coord.run_under_way = 2
             got["clear early"] = await c.act(csrf, action="clear", ack="estop:42")
+            c.coord.run_under_way = None
             clear = prompt(c, "clear")
             await asyncio.sleep(0)
             got["no ack"] = await c.act(csrf, action="clear")
@@ -300,19 +302,20 @@ def test_no_start_while_an_estop_is_latched_and_a_clear_needs_its_cause_acknowle
 
     got, cleared, who = run(scenario())
     assert got["start"][0] == 409 and "emergency stop is latched" in got["start"][1]
-    assert got["clear early"][0] == 409
+    assert got["clear early"] == (409, "run 2 is still ending: clear the e-stop once it has")
     assert got["no ack"][0] == 400 and "acknowledge" in got["no ack"][1]
     assert got["other ack"][0] == 409 and "not the one latched" in got["other ack"][1]
     assert got["ack"] == (200, "emergency stop cleared")
     assert cleared and who.startswith("operator:anna@")  # the prompt publishes it as anna's
 
 
-def test_an_estop_from_the_console_goes_out_on_the_operators_topic_with_who_pressed_it(
+def test_an_estop_from_the_console_goes_out_on_the_operators_topic_and_is_cleared(
         tmp_path, shared_campaign, run):
     async def scenario(url: str):
         async with console(tmp_path, shared_campaign, broker=url) as c, \
                 make_client(url, "listener") as listener:
             await listener.subscribe("idhil/case-study/estop/+", qos=1)
+            await listener.subscribe("idhil/case-study/clear", qos=1)
             csrf = await c.login("anna")
             status = await c.act(csrf, action="estop", reason="hand on the button")
             msg = await asyncio.wait_for(anext(aiter(listener.messages)), 5.0)
@@ -321,10 +324,21 @@ def test_an_estop_from_the_console_goes_out_on_the_operators_topic_with_who_pres
                     break
                 await asyncio.sleep(0.02)
             state = await (await c.client.get("/api/state")).json()
-            return status, msg, state
+            # Not at the clear prompt (the e-stop came while nothing waited): the clear goes
+            # out as `idhil estop --clear` sends it, and the coordinator reads it back.
+            cleared = await c.act(csrf, action="clear", ack=state["estop"]["id"])
+            clear = await asyncio.wait_for(anext(aiter(listener.messages)), 5.0)
+            for _ in range(50):
+                if c.coord.estop is None:
+                    break
+                await asyncio.sleep(0.02)
+            return status, msg, state, cleared, clear, c.coord.estop
 
     with Broker() as b:
-        status, msg, state = run(scenario(b.url))
+        status, msg, state, cleared, clear, latched = run(scenario(b.url))
+    assert cleared == (200, "emergency stop cleared") and latched is None
+    assert clear.topic.value == "idhil/case-study/clear"
+    assert json.loads(clear.payload)["by"].startswith("operator:anna@")
     assert status == (200, "emergency stop sent")
     assert isinstance(msg, aiomqtt.Message) and msg.topic.value.endswith("/estop/operator")
     body = json.loads(msg.payload)
