@@ -319,15 +319,13 @@ def main() -> int:
     data: dict[str, Any] = {
         "when": time.strftime("%Y-%m-%d", time.gmtime()),
         "machine": f"{os.cpu_count()} cores, load average {load[0]:.1f} at the start"}
-    if args.only in (None, "latency"):
-        data["latency"] = latency(args.requests)
-        print(json.dumps(data["latency"]), file=sys.stderr)
-    if args.only in (None, "estop"):
-        data["estop"] = estop(args.rounds, ROOT / "docs" / "console.png")
-        print(json.dumps(data["estop"]), file=sys.stderr)
-    if args.only in (None, "soak"):
-        data["soak"] = soak(args.soak_s)
-        print(json.dumps(data["soak"]), file=sys.stderr)
+    parts = {"latency": lambda: latency(args.requests),
+             "estop": lambda: estop(args.rounds, ROOT / "docs" / "console.png"),
+             "soak": lambda: soak(args.soak_s)}
+    for part, measure in parts.items():
+        if args.only in (None, part):
+            data[part] = measure()
+            print(json.dumps(data[part]), file=sys.stderr)
     if args.only is None:
         print(publish("console", data, markdown))
     return 0

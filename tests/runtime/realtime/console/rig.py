@@ -71,22 +71,26 @@ def wait_for(pred, timeout_s: float, what: str) -> None:
 
 @contextmanager
 def console_campaign(tmp: Path, iterations: int, window_s: float = 4.0, auto: bool = False,
-                     extra: str = "") -> Iterator[ConsoleRig]:
+                     extra: str = "", standins: bool = True) -> Iterator[ConsoleRig]:
+    """The campaign of `iterations` + 1 runs of `window_s`; `standins=False`: the sites
+    step their rig models in process (no device between)."""
     logs = {"dyno": tmp / "dyno.jsonl", "cycler": tmp / "cycler.jsonl"}
     dyno = StandinProcess("dyno", ("tcp://127.0.0.1:0", "can+socketcand://127.0.0.1:0"),
                           log=str(logs["dyno"]))
     cyc = StandinProcess("cycler", ("serial+pty://",), log=str(logs["cycler"]))
     with ExitStack() as stack, Broker() as broker:
-        for standin in (dyno, cyc):
-            stack.callback(standin.stop)
-            standin.start(STANDIN_START_S)
+        devices = ""
+        if standins:
+            for standin in (dyno, cyc):
+                stack.callback(standin.stop)
+                standin.start(STANDIN_START_S)
+            devices = (f'[sites.engine]\ndyno_ak = "{dyno.address("tcp")}"\n'
+                       f'dyno_can = "{dyno.address("can")}"\n'
+                       f'[sites.battery]\ncycler = "serial://{cyc.address("serial")}"\n')
         cfg = tmp / "console.toml"
         cfg.write_text(
             f'[run]\nwindow_s = [0.0, {window_s}]\n[campaign]\nname = "{NAME}"\n'
-            '[ilc]\nsignals = ["P_batt_des"]\npredictor = "none"\n'
-            f'[sites.engine]\ndyno_ak = "{dyno.address("tcp")}"\n'
-            f'dyno_can = "{dyno.address("can")}"\n'
-            f'[sites.battery]\ncycler = "serial://{cyc.address("serial")}"\n{extra}')
+            f'[ilc]\nsignals = ["P_batt_des"]\npredictor = "none"\n{devices}{extra}')
         port = free_port()
         with SiteLauncher(cfg, broker.url, tmp) as sites:
             cmd = [*IDHIL, "campaign", str(cfg), "--realtime", "--broker", broker.url,

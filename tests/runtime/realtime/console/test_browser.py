@@ -17,8 +17,8 @@ pytestmark = pytest.mark.slow  # a real-time campaign and a browser
 playwright = pytest.importorskip("playwright.sync_api")
 
 SITES_READY = """() => { const rows = [...document.querySelectorAll('#sites tbody tr')];
-  return rows.length === 3 &&
-    rows.every(r => r.querySelector('[data-field=state]').textContent === 'ready'); }"""
+  return rows.length === 3 && rows.every(r =>
+    ['ready', 'done', 'aborted'].includes(r.querySelector('[data-field=state]').textContent)); }"""
 ROWS = "n => document.querySelectorAll('#iterations tbody tr').length === n"
 RUNNING = """m => { const t = document.getElementById('run-text').textContent;
   const got = t.match(/^run (\\d+): step (\\d+)\\//);
@@ -130,9 +130,9 @@ def test_an_operator_runs_a_campaign_from_the_page_and_the_page_matches_the_reco
         else:
             assert row["E_ratio"] == f"{rec['E_ratio']:.4f}" and row["outcome"] == "complete"
     assert plotted["E/E0"] == [[r["index"], r["E_ratio"]] for r in records if not r["aborted"]]
-    base = records[0]["reference_rms"]["P_batt"]
-    assert deviation["P_batt"] == pytest.approx(
-        [[r["index"], 100 * r["reference_rms"]["P_batt"] / base] for r in records
+    base = records[0]["reference_rms"]["P_batt_des"]
+    assert deviation["P_batt_des"] == pytest.approx(
+        [[r["index"], 100 * r["reference_rms"]["P_batt_des"] / base] for r in records
          if not r["aborted"]])
     # Every action is in the campaign's records with who did it.
     log = [(e["action"], e["by"].split("@")[0]) for e in rig.operator_log()]
