@@ -276,6 +276,9 @@ def soak(seconds: float) -> dict[str, Any]:
 
 def markdown(data: dict[str, Any]) -> str:
     lines = [f"Measured {data['when']} on {data['machine']}.", ""]
+    left = [p for p in ("latency", "estop", "soak") if p not in data]
+    if left:
+        lines += [f"Not measured in this run: {', '.join(left)}.", ""]
     lat = data.get("latency")
     if lat:
         lines += ["| action | requests | p50 ms | p99 ms | max ms |", "|---|---|---|---|---|"]
@@ -326,8 +329,7 @@ def main() -> int:
         if args.only in (None, part):
             data[part] = measure()
             print(json.dumps(data[part]), file=sys.stderr)
-    if args.only is None:
-        print(publish("console", data, markdown))
+    print(publish("console", data, markdown))  # what was measured, parts left out say so
     return 0
 
 

@@ -26,6 +26,8 @@ RUNNING = """m => { const t = document.getElementById('run-text').textContent;
 
 LATCHED_EVERYWHERE = """() => [...document.querySelectorAll('#sites [data-field=estop]')]
   .every(c => c.textContent.startsWith('latched by operator'))"""
+ALL_ARMED = """() => [...document.querySelectorAll('#sites [data-field=armed]')]
+  .every(c => c.textContent === 'yes')"""
 WAITING = "w => document.getElementById('waiting').textContent.includes(w)"
 # What a page script could send with the session's own CSRF token, past the disabled button.
 FORCED_START = """async () => { const r = await fetch('/api/action', {method: 'POST',
@@ -74,6 +76,7 @@ def test_an_operator_runs_a_campaign_from_the_page_and_the_page_matches_the_reco
 
         assert click(page, "#start").startswith("start: run 0 starts (200)")
         page.wait_for_function(RUNNING, arg=0, timeout=60_000)
+        page.wait_for_function(ALL_ARMED, timeout=30_000)
         running = site_rows(page)
         assert all(r["armed"] == "yes" for r in running.values()), running
         assert all(r["offset"].endswith(" ms") and r["step"] != "–" for r in running.values())
