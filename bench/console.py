@@ -151,10 +151,8 @@ def first_safe_after(log: Path, name: str, t_ns: int) -> float | None:
     return None
 
 
-def estop(rounds: int, screenshot: Path | None) -> dict[str, Any]:
+def estop(rounds: int) -> dict[str, Any]:
     from tests.runtime.realtime.console.rig import (
-        CHROMIUM,
-        CHROMIUM_ARGS,
         IDHIL,
         ConsoleClient,
         console_campaign,
@@ -175,17 +173,6 @@ def estop(rounds: int, screenshot: Path | None) -> dict[str, Any]:
                         and run["k"] > 150)
 
         wait_for(lambda: len(rig.state()["iterations"]) >= 2, 180, "runs 0 and 1")
-        if screenshot is not None:
-            from playwright.sync_api import sync_playwright
-
-            with sync_playwright() as p:
-                browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-                page = browser.new_page(viewport={"width": 1280, "height": 1000})
-                page.goto(rig.url)
-                wait_for(lambda: under_way(2), 120, "run 2 under way")
-                time.sleep(1.5)  # the page has drawn the run's progress
-                page.screenshot(path=str(screenshot), full_page=True)
-                browser.close()
         for r in range(2 * rounds):
             m = 2 + r
             how = "console" if r % 2 == 0 else "idhil estop"
@@ -210,6 +197,41 @@ def estop(rounds: int, screenshot: Path | None) -> dict[str, Any]:
         status, message = op.act("stop")
         rig.coordinator.wait(timeout=120)
     return {how: {d: summary(v) for d, v in devs.items()} for how, devs in times.items()}
+
+
+def screenshot(path: Path) -> dict[str, Any]:
+    """The page during run 2 of a campaign on the stand-ins, logged in, into `path`."""
+    from playwright.sync_api import sync_playwright
+
+    from tests.runtime.realtime.console.rig import (
+        CHROMIUM,
+        CHROMIUM_ARGS,
+        console_campaign,
+        wait_for,
+    )
+
+    with tempfile.TemporaryDirectory(prefix="idhil-bench-shot-") as tmp, \
+            console_campaign(Path(tmp), iterations=3, window_s=6.0, auto=True) as rig, \
+            sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        page = browser.new_page(viewport={"width": 1280, "height": 1000})
+        page.goto(rig.url)
+        page.fill("#name", "anna")
+        page.fill("#token", rig.token)
+        page.click("#login-button")
+
+        def under_way() -> bool:
+            run = rig.state()["run"]
+            return bool(run and run["iteration"] >= 2 and run["phase"] == "running"
+                        and run["k"] > 200)
+
+        wait_for(under_way, 240, "run 2 under way")
+        time.sleep(1.0)  # the page has drawn the newest snapshot
+        page.screenshot(path=str(path), full_page=True)
+        shown = rig.state()
+        browser.close()
+    return {"file": str(path.relative_to(ROOT)), "iteration": shown["run"]["iteration"],
+            "completed": sum(not r["aborted"] for r in shown["iterations"])}
 
 
 # --- the live view over a long run -----------------------------------------------------------
@@ -274,23 +296,29 @@ def soak(seconds: float) -> dict[str, Any]:
 # --- the table -------------------------------------------------------------------------------
 
 
+def _conditions(part: dict[str, Any]) -> str:
+    return f"Measured {part['when']} on {part['machine']}."
+
+
 def markdown(data: dict[str, Any]) -> str:
-    lines = [f"Measured {data['when']} on {data['machine']}.", ""]
+    lines: list[str] = []
     left = [p for p in ("latency", "estop", "soak") if p not in data]
     if left:
-        lines += [f"Not measured in this run: {', '.join(left)}.", ""]
+        lines += [f"Not measured yet: {', '.join(left)}.", ""]
     lat = data.get("latency")
     if lat:
-        lines += ["| action | requests | p50 ms | p99 ms | max ms |", "|---|---|---|---|---|"]
-        for a, s in lat.items():
+        lines += [_conditions(lat), "", "| action | requests | p50 ms | p99 ms | max ms |",
+                  "|---|---|---|---|---|"]
+        for a, s in lat["actions"].items():
             lines.append(f"| {a} | {s['n']} | {s['p50_ms']:.1f} | {s['p99_ms']:.1f} | "
                          f"{s['max_ms']:.1f} |")
         lines.append("")
     es = data.get("estop")
     if es:
-        lines += ["| e-stop from | device | presses | p50 ms to safe | max ms to safe |",
+        lines += [_conditions(es), "",
+                  "| e-stop from | device | presses | p50 ms to safe | max ms to safe |",
                   "|---|---|---|---|---|"]
-        for how, devs in es.items():
+        for how, devs in es["presses"].items():
             for d, s in devs.items():
                 lines.append(f"| {how} | {d} | {s['n']} | {s['p50_ms']:.0f} | "
                              f"{s['max_ms']:.0f} |")
@@ -298,7 +326,7 @@ def markdown(data: dict[str, Any]) -> str:
     sk = data.get("soak")
     if sk:
         c, j = sk["coordinator_rss"], sk["js_heap"]
-        lines += ["| live view over one run | value |", "|---|---|",
+        lines += [_conditions(sk), "", "| live view over one run | value |", "|---|---|",
                   f"| run at 100 Hz | {sk['run_s']:.0f} s ({sk['samples']} samples) |",
                   f"| coordinator RSS at half / end / max | {c['at_half_kib'] / 1024:.1f} / "
                   f"{c['at_end_kib'] / 1024:.1f} / {c['max_kib'] / 1024:.1f} MiB |",
@@ -316,18 +344,22 @@ def main() -> int:
     ap.add_argument("--requests", type=int, default=300)
     ap.add_argument("--rounds", type=int, default=3, help="e-stops of each kind")
     ap.add_argument("--soak-s", type=float, default=120.0)
-    ap.add_argument("--only", choices=("latency", "estop", "soak"))
+    ap.add_argument("--only", choices=("latency", "screenshot", "estop", "soak"))
     args = ap.parse_args()
-    load = os.getloadavg()
-    data: dict[str, Any] = {
-        "when": time.strftime("%Y-%m-%d", time.gmtime()),
-        "machine": f"{os.cpu_count()} cores, load average {load[0]:.1f} at the start"}
-    parts = {"latency": lambda: latency(args.requests),
-             "estop": lambda: estop(args.rounds, ROOT / "docs" / "console.png"),
+    # Each part keeps its own conditions; a part not run keeps what it measured last time.
+    figures = ROOT / "docs" / "figures" / "console.json"
+    data: dict[str, Any] = json.loads(figures.read_text()) if figures.exists() else {}
+    data.pop("bench", None)
+    parts = {"latency": lambda: {"actions": latency(args.requests)},
+             "screenshot": lambda: screenshot(ROOT / "docs" / "console.png"),
+             "estop": lambda: {"presses": estop(args.rounds)},
              "soak": lambda: soak(args.soak_s)}
     for part, measure in parts.items():
         if args.only in (None, part):
-            data[part] = measure()
+            load = os.getloadavg()[0]
+            data[part] = {"when": time.strftime("%Y-%m-%d", time.gmtime()),
+                          "machine": f"{os.cpu_count()} cores at load average {load:.1f}",
+                          **measure()}
             print(json.dumps(data[part]), file=sys.stderr)
     print(publish("console", data, markdown))  # what was measured, parts left out say so
     return 0
