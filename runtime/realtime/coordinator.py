@@ -454,6 +454,7 @@ async def run_realtime(camp: Campaign, broker: str | None, auto: bool, iteration
             return
         from idhil.runtime.realtime.console.app import serve_coordinator
 
+        operator.eof_stops = False  # no terminal: the page drives it
         async with serve_coordinator(coord, iterations + 1, console) as page:
             operator.say(f"operator console: {page}")
             await coord.main(iterations, progress)

@@ -52,6 +52,9 @@ class Operator:
         self.who = terminal_principal()  # who gave the line the last prompt took
         self.on_line: Callable[[], None] | None = None  # told of every line (the coordinator)
         self.log_path = log_path
+        # End of input stops the campaign, unless the console serves it: a coordinator run
+        # without a terminal (a service, stdin /dev/null) is then driven from the page.
+        self.eof_stops = True
 
     def start(self) -> None:
         if self.auto:
@@ -120,7 +123,7 @@ class Operator:
                     if accept(line.text):
                         self.who = line.by
                         return line.text
-                if self.closed:
+                if self.closed and self.eof_stops:
                     return None
                 self.arrived.clear()
                 await self.arrived.wait()

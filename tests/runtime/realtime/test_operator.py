@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import socket
 
 from idhil.runtime.realtime.operator import Operator
 
@@ -60,3 +61,18 @@ def test_a_log_that_cannot_be_written_does_not_stop_the_campaign(tmp_path, run, 
     op = Operator(False, tmp_path / "missing" / "operator.jsonl")
     op.record("estop", "x")
     assert "not recorded" in caplog.text
+
+
+def test_end_of_input_stops_the_campaign_unless_the_console_drives_it(run):
+    async def scenario(eof_stops: bool):
+        op = Operator(False)
+        op.eof_stops = eof_stops
+        op._close()  # stdin ended (a coordinator started without a terminal)
+        task = asyncio.create_task(op.confirm(0, 2))
+        await asyncio.sleep(0.01)
+        if not task.done():
+            op.submit("", "operator:anna@10.0.0.2 (console)")
+        return await task, op.who
+
+    assert run(scenario(True)) == (False, "operator@" + socket.gethostname() + " (terminal)")
+    assert run(scenario(False)) == (True, "operator:anna@10.0.0.2 (console)")
