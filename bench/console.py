@@ -200,18 +200,20 @@ def estop(rounds: int) -> dict[str, Any]:
 
 
 def screenshot(path: Path) -> dict[str, Any]:
-    """The page during run 2 of a campaign on the stand-ins, logged in, into `path`."""
+    """The page during a run of a campaign on the stand-ins, logged in, into `path`: the
+    first run under way past step 100 (on a quiet machine, run 2, with two on the plot)."""
     from playwright.sync_api import sync_playwright
 
     from tests.runtime.realtime.console.rig import (
         CHROMIUM,
         CHROMIUM_ARGS,
+        ConsoleClient,
         console_campaign,
         wait_for,
     )
 
     with tempfile.TemporaryDirectory(prefix="idhil-bench-shot-") as tmp, \
-            console_campaign(Path(tmp), iterations=3, window_s=6.0, auto=True) as rig, \
+            console_campaign(Path(tmp), iterations=3, window_s=5.0, auto=True) as rig, \
             sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         page = browser.new_page(viewport={"width": 1280, "height": 1000})
@@ -219,13 +221,19 @@ def screenshot(path: Path) -> dict[str, Any]:
         page.fill("#name", "anna")
         page.fill("#token", rig.token)
         page.click("#login-button")
+        op = ConsoleClient(rig.url)
+        op.login(rig.token, "bench")
 
         def under_way() -> bool:
-            run = rig.state()["run"]
-            return bool(run and run["iteration"] >= 2 and run["phase"] == "running"
-                        and run["k"] > 200)
+            state = rig.state()
+            if state["estop"] and not state["allowed"]["clear"]:  # a trip: clear, go on
+                op.act("clear", ack=state["estop"]["id"])
+            run = state["run"]
+            return bool(run and run["phase"] == "running" and run["k"] > 100 and (
+                run["iteration"] >= 2 or time.monotonic() > patience))
 
-        wait_for(under_way, 240, "run 2 under way")
+        patience = time.monotonic() + 60.0  # then any run will do (a loaded machine trips)
+        wait_for(under_way, 240, "a run under way")
         time.sleep(1.0)  # the page has drawn the newest snapshot
         page.screenshot(path=str(path), full_page=True)
         shown = rig.state()

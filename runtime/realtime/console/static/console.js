@@ -78,7 +78,7 @@ function y(v, ymax, h) { return (h - 25) - (h - 35) * Math.min(v / ymax, 1.05); 
 function plot(canvas, series, n, dashed) {
   const ctx = canvas.getContext("2d"), w = canvas.width, h = canvas.height;
   const values = Object.values(series).flat().map((p) => p[1]).concat(dashed ? [dashed] : []);
-  const ymax = Math.max(1e-9, ...values) * 1.1;
+  const ymax = values.length ? Math.max(1e-9, ...values) * 1.1 : 1;
   axes(ctx, w, h, ymax, Math.max(n, 1));
   Object.entries(series).forEach(([name, pts], i) => {
     ctx.strokeStyle = ctx.fillStyle = COLORS[i % COLORS.length];
