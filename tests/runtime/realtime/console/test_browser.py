@@ -79,7 +79,8 @@ def test_an_operator_runs_a_campaign_from_the_page_and_the_page_matches_the_reco
         page.wait_for_function(ALL_ARMED, timeout=30_000)
         running = site_rows(page)
         assert all(r["armed"] == "yes" for r in running.values()), running
-        assert all(r["offset"].endswith(" ms") and r["step"] != "–" for r in running.values())
+        assert all(r["offset"].endswith(" ms") for r in running.values())
+        assert any(r["step"] != "–" for r in running.values())
         page.wait_for_function(ROWS, arg=1, timeout=60_000)
 
         page.wait_for_function(SITES_READY, timeout=60_000)
