@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-SOURCES = ("pyproject.toml", "README.md", "bridges", "runtime", "sim", "ilc")
+SOURCES = ("pyproject.toml", "README.md", "LICENSE", "bridges", "runtime", "sim", "ilc")
 EXTRAS_ONLY = ("matplotlib", "asammdf", "pyarrow")
 
 
@@ -65,6 +65,18 @@ def test_without_the_extras_a_rig_site_has_version_check_and_config(bare_venv):
 
 
 @pytest.mark.slow
+def test_the_installed_distribution_says_its_license_and_carries_its_text(bare_venv, tmp_path):
+    py = str(bare_venv / "bin" / "python")
+    probe = subprocess.run(
+        [py, "-c", "from importlib.metadata import distribution as d; m = d('idhil'); "
+         "print(m.metadata['License-Expression']); "
+         "print(m.read_text('licenses/LICENSE').splitlines()[0].strip())"],
+        capture_output=True, text=True, timeout=60, cwd=tmp_path)  # not the work tree's egg-info
+    assert probe.returncode == 0, probe.stderr
+    assert probe.stdout.splitlines() == ["Apache-2.0", "Apache License"]
+
+
+@pytest.mark.slow
 def test_without_the_extras_the_site_standin_and_estop_commands_run(bare_venv, tmp_path):
     empty = tmp_path / "site.toml"
     empty.write_text("")
@@ -96,7 +108,8 @@ def test_without_the_extras_a_campaign_reports_without_plots_and_says_so(bare_ve
     assert not list(root.glob("*.png"))
     # CSV needs no extra; MDF4 names the one it needs.
     out = idhil(bare_venv, "export", str(root), "--format", "csv", "--iteration", "0")
-    assert out.returncode == 0 and out.stdout.strip().endswith("iter-000.csv"), out.stderr
+    assert out.returncode == 0 and out.stdout.split() == [
+        str(root / "export" / "iter-000.csv"), str(root / "export" / "iter-000.json")], out.stderr
     out = idhil(bare_venv, "export", str(root), "--format", "mdf")
     assert out.returncode == 2
     assert out.stderr == "idhil: error: MDF export needs asammdf: pip install 'idhil[export]'\n"

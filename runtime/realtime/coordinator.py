@@ -54,9 +54,11 @@ from idhil.runtime.realtime.console.address import ConsoleAddress
 from idhil.runtime.realtime.operator import Operator
 from idhil.runtime.realtime.progress import ProgressLine
 from idhil.runtime.records.assemble import assemble
+from idhil.runtime.records.live_view import how_to_open
+from idhil.runtime.records.provenance import START_REALTIME
 from idhil.runtime.records.run_record import RunRecord
 from idhil.runtime.records.site_result import SiteResult
-from idhil.runtime.records.verdict import verdict
+from idhil.runtime.records.verdict import record_verdict, verdict
 
 log = logging.getLogger(__name__)
 
@@ -64,6 +66,7 @@ LIVE = ("ready", "done", "aborted", "armed", "running", "error", "estopped")
 IDLE = ("ready", "done", "aborted")
 SESSION_BACKOFF = Backoff(initial_s=0.2, factor=2.0, max_s=5.0)
 RESYNC_S = 10.0  # clock offsets are re-estimated this often during a run
+DISCONNECT_TIMEOUT_S = 5.0  # the broker acknowledges a DISCONNECT in milliseconds; a gone one never
 
 
 @dataclass
@@ -83,6 +86,7 @@ class Coordinator:
     # under way (the iteration armed or running; None between runs).
     clock_offsets: dict[str, clock_sync.OffsetEstimate] = field(default_factory=dict)
     run_under_way: int | None = None
+    start_at: dict[int, int] = field(default_factory=dict)  # run: its start instant, ns
 
     @property
     def name(self) -> str:
@@ -118,7 +122,17 @@ class Coordinator:
                     progress(Progress(summary, total))
         finally:
             self.camp.writer.flush()
-            link.cancel()
+            await self._close_connection(link)
+
+    async def _close_connection(self, link: asyncio.Task[None]) -> None:
+        """End the broker session in order: the task leaves the client's context (MQTT
+        DISCONNECT, socket closed by paho) before the event loop goes. A task cancelled and
+        left to the loop's shutdown is cancelled again inside that context, and a write the
+        client had scheduled then runs on a closed socket (asyncio logs a traceback of
+        add_writer's EBADF)."""
+        link.cancel()
+        with contextlib.suppress(asyncio.CancelledError, aiomqtt.MqttError, TimeoutError):
+            await asyncio.wait_for(link, DISCONNECT_TIMEOUT_S)
 
     # -- the e-stop latch ------------------------------------------------------------------
 
@@ -274,6 +288,10 @@ class Coordinator:
 
     async def iterate(self, m: int) -> dict[str, Any]:
         camp, cfg = self.camp, self.camp.cfg
+        # What the last run left to write (its records, the verdict appended to the sites'
+        # MCAP files: a copy of each, seconds of CPU for a long run) is done before this run
+        # starts, so it takes no CPU from the sites' real-time steps.
+        await asyncio.to_thread(camp.writer.flush)
         await self._wait_all(lambda s: s in IDLE, cfg.realtime.ready_timeout_s,
                              f"the sites to be ready for run {m}")
         offsets = await self.offsets()
@@ -307,6 +325,9 @@ class Coordinator:
             "refused_messages": self.refused.as_dict(),
             "schedules": {k: {"emulated_lost": int(v.lost.sum())} for k, v in schedules.items()},
         }
+        # The sites whose records came by now (realtime.json lists the same): a record
+        # that comes after the run was judged still closed its file first.
+        self._verdict_to_records(m, record.reason)
         if camp.persist:
             camp.writer.submit(write_json, camp.iter_dir(m) / "realtime.json", realtime)
         for s in SITES:
@@ -343,6 +364,7 @@ class Coordinator:
             digests[site] = run_plan.digest(pkg)
             await self.publish(topics.package(self.name, site), pkg, qos=1)
         start_at = time.time_ns() + int(cfg.realtime.start_delay_s * 1e9)
+        self.start_at[m] = start_at
         arm = run_plan.ArmCommand(self.name, m, start_at,
                                   {s: e.offset_ns for s, e in offsets.items()}, dumps(cfg), digests)
         await self.publish(topics.control(self.name), arm.to_json(), qos=1)
@@ -418,6 +440,20 @@ class Coordinator:
         await self.publish(topics.control(self.name), json.dumps(
             {"cmd": "abort", "iteration": m, "reason": reason}), qos=1)
 
+    def _verdict_to_records(self, m: int, reason: str) -> None:
+        """Append run m's verdict to each site's MCAP file that this machine holds and the
+        site has closed (its record came, sent after the file was closed); a site on another
+        host keeps its own file, which then ends with the site's own events only."""
+        camp = self.camp
+        if not camp.persist:
+            return
+        for s in SITES:
+            path = camp.iter_dir(m) / f"{s}.mcap"
+            if (s, m) in self.results and path.is_file():
+                camp.writer.submit(record_verdict, path, s, m, reason)
+            else:
+                log.debug("run %d: no closed %s here to append the verdict to", m, path)
+
     def _record(self, m: int, reason: str) -> RunRecord:
         """One RunRecord of run m from the sites' results, judged by the declared rules."""
         case, cfg = self.camp.case_for(m), self.camp.cfg  # run m's sites derive its signals
@@ -431,7 +467,8 @@ class Coordinator:
         missed = {s: r.missed for s, r in got.items() if r is not None}
         reason = verdict(rec, self.camp.verdict_rules(), reason, missed)
         rec.aborted, rec.reason = bool(reason), reason
-        rec.meta["summary"] = {"realtime": True, "missed_steps": missed}
+        rec.meta["summary"] = {"realtime": True, "missed_steps": missed,
+                               "start_ns": self.start_at.get(m, 0), "start_clock": START_REALTIME}
         return rec
 
 
@@ -466,8 +503,7 @@ async def run_realtime(camp: Campaign, broker: str | None, auto: bool, iteration
         cfg_file = camp.root / "campaign.toml"
         with SiteLauncher(cfg_file, b.url, camp.root.parent, live_port=live_port) as sites:
             for site, url in sites.live_urls(camp.cfg.realtime.live_host).items():
-                operator.say(f"live view of {site}: {url} (Foxglove: Open connection -> "
-                             "Foxglove WebSocket)")
+                operator.say(f"live view of {site}: {how_to_open(url)}")
             await coordinate(b.url)
 
 
