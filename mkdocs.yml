@@ -17,6 +17,7 @@ nav:
   - FMU units and the predictor: fmu-units.md
   - Exports: exports.md
   - Live view: live-view.md
+  - Operator console: console.md
   - netcheck clocks: netcheck.md
   - Models: models.md
   - Configuration reference: configuration.md

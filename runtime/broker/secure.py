@@ -17,6 +17,8 @@ What lands in DIR:
     <name>/<name>.toml              the [realtime] keys to merge into its campaign config
     <site>/links/<signal>.key       the key of each link the site sends or receives: it is
                                     written for the signal's sender and receiver only
+    operator/console.token          the token the operator console's actions need (its
+                                    browser login: `campaign --realtime --console`)
 
 Principals: the three sites (vehicle, engine, battery), the operator (the coordinator) and the
 e-stop button (`idhil estop`: its own certificate, so pressing it never takes over the
@@ -74,6 +76,7 @@ class PrincipalFiles:
     key_file: Path
     config_file: Path  # the [realtime] TOML snippet
     link_key_files: dict[str, Path] = field(default_factory=dict)  # signal -> its link's key
+    console_token_file: Path | None = None  # the operator: the console's token
     @property
     def username(self) -> str:
         return self.name
@@ -182,6 +185,7 @@ def _plan(root: Path, campaign: str, hosts: tuple[str, ...], port: int) -> Secur
             link_key_files={sig: root / name / "links" / f"{sig}.key"
                             for sig, (src, _values, dst) in LINK_ROUTES.items()
                             if name in (src, dst)},
+            console_token_file=root / name / "console.token" if name == OPERATOR else None,
         )
         for name in PRINCIPALS
     }
@@ -249,6 +253,8 @@ def _write_principals(layout: SecureLayout, ca_key: ec.EllipticCurvePrivateKey,
             folder.chmod(0o700)
         for sig, path in p.link_key_files.items():
             _write_secret(path, link_keys[sig])
+        if p.console_token_file is not None:
+            _write_secret(p.console_token_file, secrets.token_hex(32).encode() + b"\n")
         _write_public(p.config_file, _snippet(layout, p).encode())
 
 
@@ -450,6 +456,8 @@ def _snippet(layout: SecureLayout, p: PrincipalFiles) -> str:
     }
     if p.link_key_files:
         rt["link_keys"] = {sig: str(path) for sig, path in p.link_key_files.items()}
+    if p.console_token_file is not None:
+        rt["console_token_file"] = str(p.console_token_file)
     table = {"realtime": rt}
     head = (f"# Broker access of '{p.name}', written by `idhil secure init`: merge into its\n"
             "# campaign config. Paths are absolute; edit them if you move this folder.\n")

@@ -374,6 +374,9 @@ class RealtimeConfig(BrokerAccess):
         live_every: [steps] the live view carries every n-th step (the MCAP file all of
             them). Default: 5, 20 Hz at 10 ms: enough to watch, at a small share of a
             watched view's cost to the step; see docs/decisions.md#live-every.
+        console_token_file: file holding the operator console's token (`idhil secure init`
+            writes operator/console.token): actions on the console need it. Default: a
+            token made in the campaign folder (console.token, readable by its owner only).
     """
 
     # broker, username, password_file, ca_file, cert_file, key_file: from BrokerAccess
@@ -396,6 +399,7 @@ class RealtimeConfig(BrokerAccess):
     live_ports: dict[str, int] = field(default_factory=dict)
     live_host: str = "127.0.0.1"
     live_every: int = 5
+    console_token_file: str = ""
 
 
 @dataclass(frozen=True)

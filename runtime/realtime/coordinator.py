@@ -64,6 +64,7 @@ from idhil.runtime.config.schema import Config, RealtimeConfig, dumps
 from idhil.runtime.links.envelope import DropCounter
 from idhil.runtime.links.schedule import LinkSchedule
 from idhil.runtime.realtime import messages, run_plan
+from idhil.runtime.realtime.console.address import ConsoleAddress
 from idhil.runtime.realtime.latch import Latch, clearing
 from idhil.runtime.realtime.operator import Operator
 from idhil.runtime.realtime.progress import ProgressLine
@@ -101,6 +102,10 @@ class Coordinator:
     refused: DropCounter = field(default_factory=DropCounter)
     last_error: str = ""  # why the broker connection failed last
     progress_line: ProgressLine = field(default_factory=ProgressLine)
+    # What the console shows beyond the above: each site's newest clock offset and the run
+    # under way (the iteration armed or running; None between runs).
+    clock_offsets: dict[str, clock_sync.OffsetEstimate] = field(default_factory=dict)
+    run_under_way: int | None = None
     start_at: dict[int, int] = field(default_factory=dict)  # run: its start instant, ns
     access: RealtimeConfig | None = None  # broker credentials, if not the config's own
 
@@ -121,6 +126,7 @@ class Coordinator:
         self.connected = asyncio.Event()
         self.connection_lost_at: float | None = None
         link = asyncio.create_task(self._connection())
+        self.operator.on_line = self.changed.set  # an abort from the console is seen at once
         self.operator.start()
         try:
             await self._wait_connected(30.0)
@@ -139,7 +145,11 @@ class Coordinator:
                     break
                 if self.estop is not None:
                     continue  # an e-stop came while the prompt waited: clear it first
-                summary = await self.iterate(m)
+                self.run_under_way = m
+                try:
+                    summary = await self.iterate(m)
+                finally:
+                    self.run_under_way = None
                 if progress is not None:
                     progress(Progress(summary, total))
         finally:
@@ -172,7 +182,7 @@ class Coordinator:
             if not await self.operator.clear_estop(detail):
                 self.operator.say("campaign stopped by the operator")
                 return False
-            by = f"operator@{socket.gethostname()}"
+            by = self.operator.who
             for topic, payload, retain in clearing(self.name, list(self.latch.presses.values()),
                                                    by):
                 await self.publish(topic, payload, qos=1, retain=retain)
@@ -368,6 +378,7 @@ class Coordinator:
                 samples.append(clock_sync.OffsetSample(pong.t1, pong.t2, pong.t3, t4))
             if samples:
                 out[site] = clock_sync.estimate(samples)
+        self.clock_offsets.update(out)
         return out
 
     # -- one iteration ---------------------------------------------------------------------
@@ -512,8 +523,10 @@ class Coordinator:
             if st.get("state") in ("aborted", "error", "estopped") and \
                     st.get("iteration", m) == m:
                 return f"site {s} aborted: {st.get('detail')}"
-        if self.operator.abort_requested():
-            return "aborted by the operator"
+        abort = self.operator.abort_requested()
+        if abort is not None:
+            self.operator.record("abort", abort.by, iteration=m)
+            return f"aborted by the operator ({abort.by})"
         if self.estop is not None:
             return f"emergency stop by {self.estop.principal}: {self.estop.reason}"
         if self.connection_lost_at is not None and self.connection_lost_at > armed_at:
@@ -560,17 +573,32 @@ class Coordinator:
 
 async def run_realtime(camp: Campaign, broker: str | None, auto: bool, iterations: int,
                        progress: Callable[[Progress], None] | None,
-                       config_path: Path | None = None, live_port: int | None = None) -> None:
+                       config_path: Path | None = None, live_port: int | None = None,
+                       console: ConsoleAddress | None = None) -> None:
     """Run a real-time campaign; without a broker, start a private one, authenticated with
     credentials made for the campaign (broker.credentials, in <campaign>/.broker), and the
-    three sites (with live views on live_port, live_port + 1, ... if given)."""
+    three sites (with live views on live_port, live_port + 1, ... if given); with `console`,
+    serve the operator console there while it runs."""
     from idhil.runtime.broker import credentials
     from idhil.runtime.broker.mosquitto import Broker, free_port
     from idhil.runtime.realtime.site_launcher import SiteLauncher
 
-    operator = Operator(auto)
+    operator = Operator(auto, camp.root / "operator.jsonl" if camp.persist else None)
+
+    async def coordinate(url: str, access: RealtimeConfig | None = None) -> None:
+        coord = Coordinator(camp, url, operator, access=access)
+        if console is None:
+            await coord.main(iterations, progress)
+            return
+        from idhil.runtime.realtime.console.app import serve_coordinator
+
+        operator.eof_stops = False  # no terminal: the page drives it
+        async with serve_coordinator(coord, iterations + 1, console) as page:
+            operator.say(f"operator console: {page}")
+            await coord.main(iterations, progress)
+
     if broker:
-        await Coordinator(camp, broker, operator).main(iterations, progress)
+        await coordinate(broker)
         return
     port = free_port()
     url = f"mqtt://127.0.0.1:{port}"
@@ -586,7 +614,7 @@ async def run_realtime(camp: Campaign, broker: str | None, auto: bool, iteration
             operator.say(f"e-stop: idhil estop {creds.folder / 'estop.toml'}")
             access = dataclasses.replace(camp.cfg.realtime, username="operator",
                                          password_file=str(creds.password_files["operator"]))
-            await Coordinator(camp, b.url, operator, access=access).main(iterations, progress)
+            await coordinate(b.url, access)
 
 
 def _with_access(cfg: Config, creds: Credentials, site: str, folder: Path
