@@ -51,7 +51,6 @@ import tempfile
 import time
 from dataclasses import replace
 from functools import partial
-from multiprocessing import Pool
 from pathlib import Path
 from typing import Any
 
@@ -60,6 +59,11 @@ import numpy as np
 from idhil.runtime.campaign.campaign import Campaign, reference_differences
 from idhil.runtime.campaign.floor import deviation_floor
 from idhil.runtime.config import schema as config
+from idhil.runtime.sweep.engine import Engine
+from idhil.runtime.sweep.replays import replay_runs
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from figures import publish
 
 DEVIATIONS = ("P_batt_des", "P_eng_dmd", "P_gen", "P_batt", "v_kph", "SOC_pct", "fuel_g")
 WINDOW_S = 2.0
@@ -147,12 +151,10 @@ def replayed(camp: Campaign, base: dict[str, float], count: int
     more runs; the scatter is the worst ratio of one replay's 2-s window of battery-power
     deviation to another's, over the windows the other deviates by JUDGED_W or more in
     (what the same trajectory makes of a window from run to run, by chance)."""
-    first = camp.summaries[-1]["index"] + 1
     runs, wins = [], []
-    for m in range(first, first + count):
-        rec, ref = camp.run_lockstep(m)[0], camp.reference(m)
-        runs.append(reference_differences(rec, ref))
-        wins.append(windows(rec, ref))
+    for r in replay_runs(camp, count):
+        runs.append(reference_differences(r.record, r.reference))
+        wins.append(windows(r.record, r.reference))
     floor = deviation_floor(runs)
     keys = [k for k in DEVIATIONS if base[k] > 0 and k in floor]
     mean_sq = {k: float(np.mean([np.nanmean(r[k] ** 2) for r in runs])) for k in keys}
@@ -233,8 +235,9 @@ def demo_wall() -> float:
         return time.perf_counter() - t
 
 
-def markdown(rows: list[dict[str, Any]]) -> str:
-    """The README's table of the rows."""
+def markdown(data: dict[str, Any]) -> str:
+    """The docs' table of a run's rows (data: what main measured)."""
+    rows = data["rows"]
     head = ("| scenario | E/E0 @1 | @5 | @last | E Internet | floor | rise | P_batt dev kW: "
             "uncompensated | run 0 | last | down: P_batt | least (signal) | at most | "
             "2 s window vs run 0 | guard |")
@@ -269,12 +272,15 @@ def main() -> None:
                     help="the rows whose name contains TEXT only (no demo timing); repeatable")
     ap.add_argument("--seed", type=int,
                     help="run.seed of every row (default: the config's, 1)")
+    ap.add_argument("--workers", type=int, help="worker processes of the local cluster "
+                    "(default: one per core)")
+    ap.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler")
     ap.add_argument("--replays", type=int, default=REPLAYS,
                     help=f"runs of the last feedforward for the floors (default {REPLAYS}; "
                          "0: none)")
     args = ap.parse_args()
     if args.source:
-        print(markdown(json.loads(Path(args.source).read_text())["rows"]))
+        print(markdown(json.loads(Path(args.source).read_text())))
         return
     rows_in = SCENARIOS[:3] if args.quick else SCENARIOS
     if args.only:
@@ -282,9 +288,18 @@ def main() -> None:
         if not rows_in:
             sys.exit(f"fidelity: no row's name contains any of {args.only}")
     t0 = time.perf_counter()
-    with Pool(2) as pool:
+    # The rows are independent campaigns: the sweep engine runs them side by side, one per
+    # worker process (a local Dask cluster; --scheduler: a running one).
+    keys = [f"row-{i:02d}" for i in range(len(rows_in))]
+    with Engine(args.scheduler, args.workers) as engine:
         row = partial(run_row, seed=args.seed, replays=args.replays)
-        rows = pool.map(row, rows_in, chunksize=1)
+        done = {d.key: d for d in engine.map(row, rows_in, keys)}
+        workers = engine.workers()
+    lost = [f"{rows_in[keys.index(k)]['name'].strip()}: {d.error}"
+            for k, d in done.items() if d.value is None]
+    if lost:
+        sys.exit(f"fidelity: rows not run: {'; '.join(lost)}")
+    rows = [done[k].value for k in keys]
     bench_wall = time.perf_counter() - t0
     demo = None if args.only else demo_wall()
     out = sys.stderr if args.json else sys.stdout
@@ -308,17 +323,20 @@ def main() -> None:
         print(f"15-iteration demo wall time: {demo:.1f} s", file=out)
     print(f"benchmark {bench_wall:.0f} s" + (f", seed {args.seed}" if args.seed else ""),
           file=out)
+    result = {"rows": rows, "demo_wall_s": demo, "seed": args.seed, "workers": workers,
+              "bench_wall_s": bench_wall}
     if args.markdown:
-        print(markdown(rows), file=out)
-    result = {"rows": rows, "demo_wall_s": demo, "seed": args.seed}
+        print(markdown(result), file=out)
     if args.json:
         print(json.dumps(result))
     Path("bench/results").mkdir(exist_ok=True)
     # A seed's or a selection's rows do not replace the table's (the README reads that).
     tags = ([f"seed{args.seed}"] if args.seed is not None else []) + (["rows"] if args.only
                                                                       else [])
-    name = "-".join(["fidelity", *tags]) + ".json"
-    Path("bench/results", name).write_text(json.dumps(result, indent=1))
+    name = "-".join(["fidelity", *tags])
+    Path("bench/results", name + ".json").write_text(json.dumps(result, indent=1))
+    if not args.quick:  # the docs' table (a seed's or a selection's as a variant of it)
+        publish("fidelity", result, markdown, name=name)
 
 
 if __name__ == "__main__":

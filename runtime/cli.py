@@ -109,6 +109,13 @@ def _nonneg_int(text: str) -> int:
     return n
 
 
+def _positive_int(text: str) -> int:
+    n = _nonneg_int(text)
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{n} must be >= 1")
+    return n
+
+
 def _add_run_overrides(p: argparse.ArgumentParser) -> None:
     p.add_argument("--iterations", type=_nonneg_int, help="learning iterations after run 0")
     p.add_argument("--out", help="output folder (default: campaign.out of the config)")
@@ -209,6 +216,21 @@ def build_parser() -> argparse.ArgumentParser:
                      help="how long either end waits for the other, s")
     net.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
 
+    swp = sub.add_parser("sweep", help="many campaigns at once, on a local or a Dask cluster")
+    swp.add_argument("file", nargs="?", metavar="SWEEP.toml",
+                     help="the sweep: a base config, axes, cases (idhil sweep --example)")
+    swp.add_argument("--example", action="store_true",
+                     help="print a commented SWEEP.toml to start from, and exit")
+    swp.add_argument("--out", metavar="DIR",
+                     help="the sweep's folder (default: its out, else runs/<its name>); "
+                          "an interrupted sweep's folder resumes it")
+    swp.add_argument("--scheduler", metavar="ADDRESS",
+                     help="a running Dask scheduler, tcp://HOST:8786 (default: a local "
+                          "cluster)")
+    swp.add_argument("--workers", type=_positive_int, metavar="N",
+                     help="worker processes of the local cluster (default: one per core)")
+    swp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+
     rep = sub.add_parser("report", help="(re)generate report.html of a campaign folder")
     rep.add_argument("dir")
 
@@ -298,6 +320,10 @@ def _dispatch(args: argparse.Namespace) -> int:
         from idhil.runtime.realtime.netcheck.command import netcheck
 
         return netcheck(args)
+    if args.command == "sweep":
+        from idhil.runtime.commands import sweep
+
+        return sweep(args)
     if args.command == "report":
         from idhil.runtime.commands import report
 

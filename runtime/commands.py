@@ -165,6 +165,30 @@ def standin(args: argparse.Namespace) -> int:
     return run_standin(args.kind, args.listen, options)
 
 
+def sweep(args: argparse.Namespace) -> int:
+    """`idhil sweep`: exit 0 when every case ran, 1 when some failed (each said in its line,
+    the table and the JSON)."""
+    from idhil.runtime.config.toml import ConfigError
+
+    if args.example:
+        from importlib.resources import files
+
+        sys.stdout.write(files("idhil.runtime.sweep").joinpath("example.toml").read_text())
+        return 0
+    if not args.file:
+        raise ConfigError("give a SWEEP.toml (idhil sweep --example prints one to start from)")
+    from idhil.runtime.sweep import spec as spec_mod
+    from idhil.runtime.sweep.runner import require_dask, run_sweep
+
+    require_dask()
+    spec = spec_mod.load(args.file)
+    out = Path(args.out or spec.out or Path("runs") / spec.name)
+    result = run_sweep(spec, out, Path(args.file), args.scheduler, args.workers)
+    if args.json:
+        print(json.dumps(result))
+    return 0 if all(c["status"] == "ok" for c in result["campaigns"]) else 1
+
+
 def report(folder: Path) -> int:
     from idhil.runtime.campaign.report import write_report
 

@@ -26,7 +26,7 @@ ALLOWED = {
 # Inside a package, a module may import its own folder and the folders listed before it.
 LAYERS = {
     "runtime": ("config", "broker", "links", "sites", "records", "clocks", "rig", "campaign",
-                "realtime", ""),
+                "sweep", "realtime", ""),
     "bridges": ("", "codecs", "transports", "devices"),
     "sim": ("", "standins"),
     "ilc": ("",),

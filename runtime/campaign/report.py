@@ -29,7 +29,7 @@ NO_PLOTS = "matplotlib is not installed (pip install 'idhil[report]')"
 log = logging.getLogger(__name__)
 
 
-def _pyplot() -> Any | None:
+def pyplot() -> Any | None:
     """matplotlib.pyplot on the Agg backend; None where matplotlib is not installed."""
     try:
         import matplotlib
@@ -56,7 +56,7 @@ def _write(root: Path, state: dict[str, Any]) -> Path:
     summaries: list[dict[str, Any]] = state["iterations"]
     done = [s for s in summaries if not s["aborted"]]
     figs: list[tuple[str, str]] = []
-    plt = _pyplot()
+    plt = pyplot()
     if plt is None:
         log.warning("report without plots: %s", NO_PLOTS)
     elif done:

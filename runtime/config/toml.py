@@ -10,6 +10,7 @@ field's type, and reports the first problem as a ConfigError naming the dotted k
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import types
 import typing
@@ -27,7 +28,7 @@ def from_table(cls: type[T], table: dict[str, Any], base: T | None = None, path:
     the dataclass defaults)."""
     if not isinstance(table, dict):
         raise ConfigError(f"{path or 'config'}: expected a table, got {_show(table)}")
-    hints = typing.get_type_hints(cls)
+    hints = _type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     for key in table:
         if key not in fields:
@@ -46,6 +47,13 @@ def from_table(cls: type[T], table: dict[str, Any], base: T | None = None, path:
         return cls(**values)
     except (ValueError, TypeError) as exc:
         raise ConfigError(f"{path or 'config'}: {exc}") from None
+
+
+@functools.cache
+def _type_hints(cls: type) -> dict[str, Any]:
+    """A dataclass's resolved field types (resolving them is most of what loading costs: a
+    sweep loads one config per case)."""
+    return typing.get_type_hints(cls)
 
 
 def to_table(obj: Any) -> dict[str, Any]:

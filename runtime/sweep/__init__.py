@@ -1,0 +1,1 @@
+"""Sweeps: many independent campaigns mapped over a Dask cluster (local or remote)."""
