@@ -180,8 +180,8 @@ def sweep(args: argparse.Namespace) -> int:
     from idhil.runtime.sweep import spec as spec_mod
     from idhil.runtime.sweep.runner import require_dask, run_sweep
 
-    require_dask()
     spec = spec_mod.load(args.file)
+    require_dask()
     out = Path(args.out or spec.out or Path("runs") / spec.name)
     result = run_sweep(spec, out, Path(args.file), args.scheduler, args.workers)
     if args.json:

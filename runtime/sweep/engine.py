@@ -97,7 +97,13 @@ class Engine:
                 raise SweepError(f"no Dask scheduler at {self.scheduler}: "
                                  f"{' '.join(str(exc).split())}") from None
         else:
+            import dask
+
             # Worker processes, one thread each: a campaign holds the GIL while it steps.
+            # Not daemonic, so that a campaign may start its reference worker as it does
+            # under `idhil campaign` (runtime.campaign.references): a long campaign's
+            # references then cost it no time, as there.
+            dask.config.set({"distributed.worker.daemon": False})
             self._cluster = distributed.LocalCluster(
                 n_workers=self.n_workers, threads_per_worker=1, processes=True,
                 dashboard_address="127.0.0.1:0", host="127.0.0.1",
