@@ -33,12 +33,17 @@ row says 15. Columns:
 Also the wall time of a 15-iteration `idhil demo`.
 
     python bench/fidelity.py [--json] [--markdown] [--quick] [--only TEXT] [--seed N]
-                             [--replays N]
+                             [--replays N] [--workers N | --scheduler ADDRESS] [--window T0:T1]
+
+The rows run side by side on the sweep engine (runtime.sweep.engine: a local Dask cluster,
+one worker process per core, or the running one at --scheduler). The full table is published
+as docs/figures/fidelity.md (bench/figures.py).
 
 (--markdown: the README's table; `--markdown --from bench/results/fidelity.json` prints it
 from a run already made. --only: the rows whose name contains TEXT; --seed: every row with
 that run.seed, to see how a figure moves with the draws of delays, noise and variation. Both
-write bench/results/fidelity-seed<N>[-rows].json, not the table's fidelity.json.)
+write bench/results/fidelity-seed<N>[-rows].json, not the table's fidelity.json, and publish
+themselves as variants, docs/figures/fidelity-seed<N>[-rows].md.)
 """
 
 from __future__ import annotations
@@ -99,11 +104,12 @@ SCENARIOS = [
 ]
 
 
-def build(sc: dict[str, Any], seed: int | None = None) -> config.Config:
-    """The row's configuration; `seed` in place of the config's run.seed (None: keep it)."""
+def build(sc: dict[str, Any], seed: int | None = None,
+          window: tuple[float, float] | None = None) -> config.Config:
+    """The row's configuration; `seed` in place of the config's run.seed, `window` of its
+    run.window_s (None: keep it)."""
     cfg = config.load(f"builtin:{sc['preset']}") if sc["preset"] else config.default()
-    if seed is not None:
-        cfg = config.with_overrides(cfg, seed=seed)
+    cfg = config.with_overrides(cfg, seed=seed, window=window)
     ch = dict(sc["changes"])
     if "delay" in ch:
         cfg = config.with_overrides(cfg, delay=ch.pop("delay"))
@@ -165,9 +171,9 @@ def replayed(camp: Campaign, base: dict[str, float], count: int
             {k: 1.0 - float(np.sqrt(mean_sq[k])) / base[k] for k in keys}, scatter)
 
 
-def run_row(sc: dict[str, Any], seed: int | None = None, replays: int = REPLAYS
-            ) -> dict[str, Any]:
-    cfg = build(sc, seed)
+def run_row(sc: dict[str, Any], seed: int | None = None, replays: int = REPLAYS,
+            window: tuple[float, float] | None = None) -> dict[str, Any]:
+    cfg = build(sc, seed, window)
     base = uncompensated(cfg)
     camp = Campaign.in_memory(cfg)
     per_run: list[np.ndarray] = []
@@ -270,6 +276,9 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="the first three rows only")
     ap.add_argument("--only", metavar="TEXT", action="append",
                     help="the rows whose name contains TEXT only (no demo timing); repeatable")
+    ap.add_argument("--window", type=lambda t: tuple(float(x) for x in t.split(":")),
+                    metavar="T0:T1", help="every row on this part of the cycle only (a check "
+                    "of the script: nothing published)")
     ap.add_argument("--seed", type=int,
                     help="run.seed of every row (default: the config's, 1)")
     ap.add_argument("--workers", type=int, help="worker processes of the local cluster "
@@ -292,7 +301,7 @@ def main() -> None:
     # worker process (a local Dask cluster; --scheduler: a running one).
     keys = [f"row-{i:02d}" for i in range(len(rows_in))]
     with Engine(args.scheduler, args.workers) as engine:
-        row = partial(run_row, seed=args.seed, replays=args.replays)
+        row = partial(run_row, seed=args.seed, replays=args.replays, window=args.window)
         done = {d.key: d for d in engine.map(row, rows_in, keys)}
         workers = engine.workers()
     lost = [f"{rows_in[keys.index(k)]['name'].strip()}: {d.error}"
@@ -335,7 +344,8 @@ def main() -> None:
                                                                       else [])
     name = "-".join(["fidelity", *tags])
     Path("bench/results", name + ".json").write_text(json.dumps(result, indent=1))
-    if not args.quick:  # the docs' table (a seed's or a selection's as a variant of it)
+    if not (args.quick or args.window):  # the docs' table (a seed's or a selection's as a
+        # variant of it)
         publish("fidelity", result, markdown, name=name)
 
 

@@ -120,7 +120,12 @@ class Engine:
 
     @property
     def dashboard(self) -> str:
-        """The cluster's dashboard address ("" where it has none)."""
+        """The cluster's dashboard address ("" where it has none: Dask serves it only with
+        bokeh installed, for a local cluster here or on the scheduler's machine)."""
+        import importlib.util
+
+        if self._cluster is not None and importlib.util.find_spec("bokeh") is None:
+            return ""
         try:
             return str(self.client.dashboard_link or "")
         except (AttributeError, KeyError):
