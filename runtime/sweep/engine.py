@@ -135,6 +135,11 @@ class Engine:
         """How many workers the cluster has now."""
         return len(self.client.scheduler_info().get("workers", {}))
 
+    def call(self, fn: Callable[..., Any], *args: Any) -> Any:
+        """fn(*args) on a worker, its result back (work for which the workers have what it
+        needs imported already: the client stays light)."""
+        return self.client.submit(fn, *args, pure=False).result()
+
     def map(self, fn: Callable[[Any], Any], items: Sequence[Any], keys: Sequence[str],
             tick: Callable[[int, int], None] | None = None) -> Iterator[Done]:
         """fn over items, one task each, yielding each outcome as it completes; `tick(done,

@@ -16,13 +16,13 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import shutil
 import time
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, TextIO
 
-from idhil.runtime.campaign.campaign import write_json
 from idhil.runtime.sweep.engine import NO_DASK, Engine, SweepError
 from idhil.runtime.sweep.progress import SweepProgress
 from idhil.runtime.sweep.spec import SweepSpec
@@ -98,12 +98,11 @@ def run_sweep(spec: SweepSpec, out: Path, source: Path | None = None,
             progress.case_done(labels[task.index], value["status"] == "ok", value["error"],
                                value.get("wall_s", 0.0), value.get("worker", ""))
         n_workers = max(n_workers, engine.workers())
-    progress.close()
-    cases = [outcomes[t.index] for t in all_tasks]
-    table = write_parquet(rows(cases, spec.axes), out / "sweep.parquet")
-    from idhil.runtime.sweep.summary import write_summary
-
-    summary = write_summary(out, spec.name, spec.axes, cases)
+        progress.close()
+        cases = [outcomes[t.index] for t in all_tasks]
+        table = write_parquet(rows(cases, spec.axes), out / "sweep.parquet")
+        # On a worker: it has the plotting stack loaded (each case wrote its report).
+        summary = engine.call(_summary, out, spec.name, spec.axes, cases)
     failed = sum(c["status"] != "ok" for c in cases)
     progress.say(f"sweep {out}: {len(cases) - failed} ok, {failed} failed; table {table}, "
                  f"summary {summary}")
@@ -116,6 +115,20 @@ def run_sweep(spec: SweepSpec, out: Path, source: Path | None = None,
         "workers": n_workers,
         "wall_s": time.perf_counter() - t0,
     }
+
+
+def _summary(out: Path, name: str, axes: tuple[str, ...], cases: list[dict[str, Any]]
+             ) -> Path:
+    from idhil.runtime.sweep.summary import write_summary
+
+    return write_summary(out, name, axes, cases)
+
+
+def write_json(path: Path, obj: Any) -> None:
+    """A JSON file written beside, then moved into place."""
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(obj, indent=1), encoding="utf-8")
+    os.replace(tmp, path)
 
 
 def require_dask() -> None:

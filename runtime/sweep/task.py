@@ -12,6 +12,7 @@ lost worker did.
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import json
 import shutil
@@ -19,11 +20,13 @@ import time
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from idhil.runtime.campaign.campaign import Campaign, write_json
 from idhil.runtime.config import schema as config_mod
 from idhil.runtime.config.schema import Config
+
+if TYPE_CHECKING:  # the campaign stack loads on the workers, not in the sweep's client
+    from idhil.runtime.campaign.campaign import Campaign
 
 CASE_FILE = "case.json"
 
@@ -70,6 +73,7 @@ def run_case(task: CaseTask) -> dict[str, Any]:
 
 
 def _run(task: CaseTask, root: Path) -> dict[str, Any]:
+    from idhil.runtime.campaign.campaign import write_json
     from idhil.runtime.sweep.engine import current_worker
 
     worker = current_worker()
@@ -77,6 +81,7 @@ def _run(task: CaseTask, root: Path) -> dict[str, Any]:
     out: dict[str, Any] = {"index": task.index, "case": task.values, "folder": str(root),
                            "status": "ok", "error": "", "iterations": [], "summaries": [],
                            "replays": None, "result": None, "worker": worker}
+    camp = None
     try:
         camp = open_campaign(task.cfg, root)
         camp.run(task.iterations)
@@ -95,6 +100,10 @@ def _run(task: CaseTask, root: Path) -> dict[str, Any]:
     except Exception as exc:  # a case's failure, whatever it is, is that case's only
         out["status"] = "failed"
         out["error"] = one_line(exc)
+    finally:
+        if camp is not None:  # its writer's thread ends here, not when the worker does
+            with contextlib.suppress(Exception):  # a failed write failed the run already
+                camp.writer.close()
     out["wall_s"] = time.perf_counter() - t0
     if root.is_dir():
         write_json(root / CASE_FILE, out)
@@ -105,6 +114,8 @@ def open_campaign(cfg: Config, root: Path) -> Campaign:
     """The case's campaign: resumed from root's state.json, or created in root. The config
     goes through TOML first, so the campaign runs exactly what `idhil campaign` on its
     campaign.toml runs."""
+    from idhil.runtime.campaign.campaign import Campaign
+
     if (root / "state.json").is_file():
         return Campaign.resume(root)
     if root.exists():
