@@ -3,7 +3,8 @@
 Measured in one run, each through the command line as a user runs it:
 
 - overhead: a sweep of one campaign (`idhil sweep --workers 1`) against the same campaign
-  by `idhil campaign` (goal <= 1.05x), the better of two tries each, alternated;
+  by `idhil campaign` (goal <= 1.05x): the default one, the whole cycle and 15 iterations,
+  the better of two tries each, alternated (--quick: 2 iterations);
 - scaling: the campaigns per hour of a sweep of SCALING_CASES short campaigns on 2 workers
   against 1 worker (goal >= 1.8x on this 2-core machine);
 - identical: every campaign's figures (E and every reference deviation, per run) in the
@@ -40,8 +41,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from figures import publish
 
 IDHIL = [sys.executable, "-m", "idhil.runtime.cli"]
-OVERHEAD_WINDOW = (0.0, 200.0)  # [s] of the shipped cycle: a campaign of some 30 s
-OVERHEAD_ITERATIONS = 4
+OVERHEAD_ITERATIONS = 15  # the default campaign: the whole shipped cycle, as `idhil demo`
 SCALING_CASES = 20
 SCALING_WINDOW = (0.0, 20.0)  # [s] short campaigns
 SCALING_ITERATIONS = 2
@@ -63,30 +63,32 @@ def timed(cmd: list[str]) -> tuple[float, subprocess.CompletedProcess]:
     return wall, done
 
 
-def sweep_file(path: Path, window: tuple[float, float], iterations: int,
+def sweep_file(path: Path, window: tuple[float, float] | None, iterations: int,
                seeds: list[int] | None) -> Path:
-    lines = [f"iterations = {iterations}", "[set]", f'"run.window_s" = {list(window)}']
+    lines = [f"iterations = {iterations}"]
+    if window:
+        lines += ["[set]", f'"run.window_s" = {list(window)}']
     if seeds:
         lines += ["[grid]", f'"run.seed" = {seeds}']
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return path
 
 
-def overhead(tmp: Path) -> dict[str, Any]:
-    """One campaign by `idhil campaign` and as a 1-campaign sweep, each twice, alternated."""
-    f = sweep_file(tmp / "one.toml", OVERHEAD_WINDOW, OVERHEAD_ITERATIONS, None)
-    t0, t1 = OVERHEAD_WINDOW
+def overhead(tmp: Path, iterations: int = OVERHEAD_ITERATIONS) -> dict[str, Any]:
+    """The default campaign by `idhil campaign` and as a 1-campaign sweep, each twice,
+    alternated."""
+    f = sweep_file(tmp / "one.toml", None, iterations, None)
     campaign, sweep = [], []
     before = load()
     for n in range(2):
-        wall, _ = timed([*IDHIL, "campaign", "--window", f"{t0}:{t1}", "--iterations",
-                         str(OVERHEAD_ITERATIONS), "--out", str(tmp / f"camp-{n}")])
+        wall, _ = timed([*IDHIL, "campaign", "--iterations", str(iterations),
+                         "--out", str(tmp / f"camp-{n}")])
         campaign.append(wall)
         wall, _ = timed([*IDHIL, "sweep", str(f), "--workers", "1", "--out",
                          str(tmp / f"one-{n}")])
         sweep.append(wall)
     return {"campaign_s": campaign, "sweep_s": sweep, "ratio": min(sweep) / min(campaign),
-            "window_s": list(OVERHEAD_WINDOW), "iterations": OVERHEAD_ITERATIONS,
+            "iterations": iterations,
             "load": [before, load()]}
 
 
@@ -244,9 +246,8 @@ def markdown(data: dict[str, Any]) -> str:
         "| goal | measured | conditions | load |",
         "|---|---|---|---|",
         f"| overhead <= 1.05x | {o['ratio']:.3f}x (sweep {min(o['sweep_s']):.1f} s, "
-        f"campaign {min(o['campaign_s']):.1f} s) | 1 campaign, window "
-        f"{o['window_s'][0]:g}-{o['window_s'][1]:g} s, {o['iterations']} iterations, "
-        f"1 worker | {loads(o['load'])} |",
+        f"campaign {min(o['campaign_s']):.1f} s) | the default campaign (the whole cycle), "
+        f"{o['iterations']} iterations, 1 worker | {loads(o['load'])} |",
         f"| scaling >= 1.8x | {s['speedup']:.2f}x ({s['per_hour']['1']:.0f} -> "
         f"{s['per_hour']['2']:.0f} campaigns/h) | {s['cases']} campaigns, window "
         f"{s['window_s'][0]:g}-{s['window_s'][1]:g} s, {s['iterations']} iterations, 1 vs 2 "
@@ -284,7 +285,8 @@ def main() -> None:
     kill_cases = 12 if args.quick else args.resilience_cases
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
-        data = {"cores": len(os.sched_getaffinity(0)), "overhead": overhead(root),
+        data = {"cores": len(os.sched_getaffinity(0)),
+                "overhead": overhead(root, 2 if args.quick else OVERHEAD_ITERATIONS),
                 "scaling": scaling(root, cases), "resilience": resilience(root, kill_cases)}
         if args.hosts:
             data["hosts"] = hosts(root)

@@ -190,15 +190,15 @@ class Campaign:
     # -- running -----------------------------------------------------------------------------
 
     def ensure_reference(self) -> RunRecord:
-        """Run 0's zero-network-delay reference, computed once and kept in reference.npz
-        (the report's reference)."""
+        """Run 0's zero-network-delay reference, computed once per process and kept in
+        reference.npz (the report's reference). A resumed campaign computes it again rather
+        than read that file: the file keeps the sites' signals in float32, and what is
+        measured against it must be what an uninterrupted campaign measures."""
         if 0 not in self.references:
             path = self.root / "reference.npz"
-            if path.exists():
-                self.references[0] = _load_record(path, self.cfg.run.dt_s)
-                return self.references[0]
             self.references[0] = self.reference_source.get(0)
-            self.writer.submit(self.references[0].save_npz, path)
+            if not path.exists():
+                self.writer.submit(self.references[0].save_npz, path)
         return self.references[0]
 
     def reference(self, m: int) -> RunRecord:
@@ -234,7 +234,7 @@ class Campaign:
             # The worker is forked: let the writer thread be idle (no file half written,
             # no lock of its held) when it is.
             self.writer.flush()
-            if not (self.root / "reference.npz").exists():
+            if 0 not in self.references:
                 refs.prefetch(0)
         try:
             while self.next_index < total:

@@ -140,6 +140,21 @@ def test_resume_after_a_crash_gives_the_uninterrupted_result(tmp_path):
     assert e_history(resumed.stdout) == e_history(whole.stdout)
 
 
+def test_a_resumed_campaign_measures_every_deviation_as_an_uninterrupted_one(tmp_path):
+    # Ideal rigs: every run is measured against run 0's reference, which reference.npz keeps
+    # with the sites' signals in float32; speed, SOC and fuel must not move by a bit.
+    cfg = config.with_overrides(config.default(), window=(0.0, 3.0))
+    cfg = replace(cfg, rig=replace(cfg.rig, ideal=True))
+    first = Campaign.create(cfg, tmp_path / "c")
+    first.run(0)
+    resumed = Campaign.resume(tmp_path / "c")
+    resumed.run(1)
+    whole = Campaign.in_memory(cfg)
+    whole.run(1)
+    assert [s["reference_rms"] for s in resumed.summaries] == \
+        [s["reference_rms"] for s in whole.summaries]
+
+
 def test_an_aborted_run_leaves_the_learned_trajectory_unchanged(tmp_path):
     n = 2000  # steps of a 20-s window: run m replays trace samples m*n .. (m+1)*n - 1
     delays = np.full(3 * n, 70.0)
