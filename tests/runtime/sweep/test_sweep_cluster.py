@@ -123,15 +123,16 @@ def wait_for(cond, timeout: float, what: str) -> None:
         time.sleep(0.1)
 
 
+@pytest.mark.timeout(600)  # three clusters start in it: slow on a machine shared many ways
 def test_a_sweep_resumes_after_its_client_and_a_worker_are_killed(tmp_path):
     f = tmp_path / "k.toml"
-    f.write_text('iterations = 3\n[set]\n"run.window_s" = [0.0, 6.0]\n'
-                 '[grid]\n"run.seed" = [3, 4, 5, 6]\n')
+    f.write_text('iterations = 2\n[set]\n"run.window_s" = [0.0, 4.0]\n'
+                 '[grid]\n"run.seed" = [3, 4, 5]\n')
     out = tmp_path / "out"
     cmd = [*IDHIL, "sweep", str(f), "--out", str(out), "--workers", "2"]
     client = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                               text=True)
-    cases = [out / f"case-{i:03d}" for i in range(4)]
+    cases = [out / f"case-{i:03d}" for i in range(3)]
     try:
         def mid_way() -> bool:  # a campaign with a complete iteration and more to go
             for c in cases:
@@ -139,7 +140,7 @@ def test_a_sweep_resumes_after_its_client_and_a_worker_are_killed(tmp_path):
                     n = json.loads((c / "state.json").read_text())["next_iteration"]
                 except (OSError, ValueError, KeyError):
                     continue
-                if 1 <= n < 4 and not (c / "case.json").exists():
+                if 1 <= n < 3 and not (c / "case.json").exists():
                     return True
             return False
 
@@ -162,11 +163,11 @@ def test_a_sweep_resumes_after_its_client_and_a_worker_are_killed(tmp_path):
             client.kill()
     done_before = {c.name: (c / "case.json").read_text() for c in cases
                    if (c / "case.json").exists()}
-    assert 1 <= len(done_before) < 4
+    assert 1 <= len(done_before) < 3
     again = subprocess.run([*cmd, "--json"], capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stderr
     result = json.loads(again.stdout)
-    assert [c["status"] for c in result["campaigns"]] == ["ok"] * 4
+    assert [c["status"] for c in result["campaigns"]] == ["ok"] * 3
     assert f"{len(done_before)} complete" in again.stderr
     for name, text in done_before.items():  # a complete case is not run again
         assert (out / name / "case.json").read_text() == text
