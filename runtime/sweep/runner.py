@@ -72,6 +72,7 @@ def run_sweep(spec: SweepSpec, out: Path, source: Path | None = None,
     `idhil sweep --json` object."""
     t0 = time.perf_counter()
     require_dask()
+    engine = Engine(scheduler, workers)  # refuses what cannot be, before a folder is made
     out = out.resolve()
     prepare(spec, out, source)
     all_tasks = tasks(spec, out)
@@ -83,7 +84,7 @@ def run_sweep(spec: SweepSpec, out: Path, source: Path | None = None,
     todo = [t for t in all_tasks if t.index not in outcomes]
     labels = {c.index: c.label() for c in spec.cases}
     progress = SweepProgress(len(all_tasks), len(outcomes), stream)
-    with Engine(scheduler, workers) as engine:
+    with engine:
         n_workers = engine.workers()
         if engine.dashboard:
             progress.say(f"dashboard: {engine.dashboard}")
