@@ -33,7 +33,8 @@ row says 15. Columns:
 Also the wall time of a 15-iteration `idhil demo`.
 
     python bench/fidelity.py [--json] [--markdown] [--quick] [--only TEXT] [--seed N]
-                             [--replays N] [--workers N | --scheduler ADDRESS] [--window T0:T1]
+                             [--replays N] [--iterations N] [--window A:B]
+                             [--workers N | --scheduler ADDRESS]
 
 The rows run side by side on the sweep engine (runtime.sweep.engine: a local Dask cluster,
 one worker process per core, or the running one at --scheduler). The full table is published
@@ -50,6 +51,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -104,12 +106,14 @@ SCENARIOS = [
 ]
 
 
-def build(sc: dict[str, Any], seed: int | None = None,
-          window: tuple[float, float] | None = None) -> config.Config:
-    """The row's configuration; `seed` in place of the config's run.seed, `window` of its
-    run.window_s (None: keep it)."""
+def build(sc: dict[str, Any], seed: int | None = None) -> config.Config:
+    """The row's configuration; `seed` in place of the config's run.seed (None: keep it),
+    and the row's "window" (s) in place of the whole cycle, if it has one."""
     cfg = config.load(f"builtin:{sc['preset']}") if sc["preset"] else config.default()
-    cfg = config.with_overrides(cfg, seed=seed, window=window)
+    if seed is not None:
+        cfg = config.with_overrides(cfg, seed=seed)
+    if sc.get("window") is not None:
+        cfg = config.with_overrides(cfg, window=sc["window"])
     ch = dict(sc["changes"])
     if "delay" in ch:
         cfg = config.with_overrides(cfg, delay=ch.pop("delay"))
@@ -171,9 +175,9 @@ def replayed(camp: Campaign, base: dict[str, float], count: int
             {k: 1.0 - float(np.sqrt(mean_sq[k])) / base[k] for k in keys}, scatter)
 
 
-def run_row(sc: dict[str, Any], seed: int | None = None, replays: int = REPLAYS,
-            window: tuple[float, float] | None = None) -> dict[str, Any]:
-    cfg = build(sc, seed, window)
+def run_row(sc: dict[str, Any], seed: int | None = None, replays: int = REPLAYS
+            ) -> dict[str, Any]:
+    cfg = build(sc, seed)
     base = uncompensated(cfg)
     camp = Campaign.in_memory(cfg)
     per_run: list[np.ndarray] = []
@@ -276,11 +280,12 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="the first three rows only")
     ap.add_argument("--only", metavar="TEXT", action="append",
                     help="the rows whose name contains TEXT only (no demo timing); repeatable")
-    ap.add_argument("--window", type=lambda t: tuple(float(x) for x in t.split(":")),
-                    metavar="T0:T1", help="every row on this part of the cycle only (a check "
-                    "of the script: nothing published)")
     ap.add_argument("--seed", type=int,
                     help="run.seed of every row (default: the config's, 1)")
+    ap.add_argument("--iterations", type=int,
+                    help="every row's iterations (at least 5; default: the row's, 10 or 15)")
+    ap.add_argument("--window", metavar="A:B",
+                    help="a window of the cycle, s, for every row (default: the whole cycle)")
     ap.add_argument("--workers", type=int, help="worker processes of the local cluster "
                     "(default: one per core)")
     ap.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler")
@@ -296,12 +301,19 @@ def main() -> None:
         rows_in = [r for r in rows_in if any(t in r["name"] for t in args.only)]
         if not rows_in:
             sys.exit(f"fidelity: no row's name contains any of {args.only}")
+    if args.iterations is not None:
+        if args.iterations < 5:
+            sys.exit("fidelity: --iterations must be at least 5 (the table reports E/E0 @5)")
+        rows_in = [{**r, "iterations": args.iterations} for r in rows_in]
+    if args.window:
+        window = [float(x) for x in args.window.split(":")]
+        rows_in = [{**r, "window": window} for r in rows_in]
     t0 = time.perf_counter()
     # The rows are independent campaigns: the sweep engine runs them side by side, one per
     # worker process (a local Dask cluster; --scheduler: a running one).
     keys = [f"row-{i:02d}" for i in range(len(rows_in))]
     with Engine(args.scheduler, args.workers) as engine:
-        row = partial(run_row, seed=args.seed, replays=args.replays, window=args.window)
+        row = partial(run_row, seed=args.seed, replays=args.replays)
         done = {d.key: d for d in engine.map(row, rows_in, keys)}
         workers = engine.workers()
     lost = [f"{rows_in[keys.index(k)]['name'].strip()}: {d.error}"
@@ -338,16 +350,16 @@ def main() -> None:
         print(markdown(result), file=out)
     if args.json:
         print(json.dumps(result))
-    Path("bench/results").mkdir(exist_ok=True)
+    results = Path(os.environ.get("IDHIL_BENCH_RESULTS") or "bench/results")
+    results.mkdir(parents=True, exist_ok=True)
     # A seed's or a selection's rows do not replace the table's (the README reads that).
-    tags = ([f"seed{args.seed}"] if args.seed is not None else []) + (["rows"] if args.only
-                                                                      else [])
+    tags = (([f"seed{args.seed}"] if args.seed is not None else [])
+            + (["rows"] if args.only or args.iterations is not None or args.window
+               else []))
     name = "-".join(["fidelity", *tags])
-    Path("bench/results", name + ".json").write_text(json.dumps(result, indent=1))
-    if not (args.quick or args.window):  # the docs' table (a seed's or a selection's as a
-        # variant of it)
-        publish("fidelity", result, markdown, name=name)
-
+    (results / f"{name}.json").write_text(json.dumps(result, indent=1))
+    if not (args.quick or args.iterations is not None or args.window):
+        publish("fidelity", result, markdown, name=name)  # the docs' table, or a variant
 
 if __name__ == "__main__":
     main()

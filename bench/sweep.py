@@ -4,7 +4,7 @@ Measured in one run, each through the command line as a user runs it:
 
 - overhead: a sweep of one campaign (`idhil sweep --workers 1`) against the same campaign
   by `idhil campaign` (goal <= 1.05x): the default one, the whole cycle and 15 iterations,
-  the better of two tries each, alternated (--quick: 2 iterations);
+  the better of two tries each, alternated (--quick: 1 iteration);
 - scaling: the campaigns per hour of a sweep of SCALING_CASES short campaigns on 2 workers
   against 1 worker (goal >= 1.8x on this 2-core machine);
 - identical: every campaign's figures (E and every reference deviation, per run) in the
@@ -281,12 +281,12 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true",
                     help="fewer campaigns (a check of the script; nothing published)")
     args = ap.parse_args()
-    cases = 6 if args.quick else SCALING_CASES
-    kill_cases = 12 if args.quick else args.resilience_cases
+    cases = 4 if args.quick else SCALING_CASES
+    kill_cases = 8 if args.quick else args.resilience_cases
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         data = {"cores": len(os.sched_getaffinity(0)),
-                "overhead": overhead(root, 2 if args.quick else OVERHEAD_ITERATIONS),
+                "overhead": overhead(root, 1 if args.quick else OVERHEAD_ITERATIONS),
                 "scaling": scaling(root, cases), "resilience": resilience(root, kill_cases)}
         if args.hosts:
             data["hosts"] = hosts(root)
