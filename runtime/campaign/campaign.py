@@ -552,21 +552,6 @@ def _public(s: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _load_record(path: Path, dt: float) -> RunRecord:
-    """A RunRecord back from coupling.npz/reference.npz (what measuring and plotting need)."""
-    from idhil.runtime.records.run_record import CouplingRecord, load_npz
-
-    coupling, sites = load_npz(path)
-    n = next(iter(sites.values())).outputs.shape[0]
-    recs = {
-        name: CouplingRecord(
-            c["sender"], c["receiver"], c["correction"], c["age"], c["delay_ms"], c["lost"]
-        )
-        for name, c in coupling.items()
-    }
-    return RunRecord(-1, 0, dt, n, sites, recs)
-
-
 def _unlink(path: Path) -> None:
     path.unlink(missing_ok=True)
 
