@@ -24,6 +24,7 @@ from idhil.runtime.links.stats import link_stats
 from idhil.runtime.realtime.run_plan import ArmCommand
 from idhil.runtime.records import mcap as mr
 from idhil.runtime.records.mcap import LiveSink
+from idhil.runtime.records.provenance import idhil_version
 from idhil.runtime.records.site_result import SiteResult
 from idhil.runtime.sites.case_study import CaseStudy
 from idhil.runtime.sites.protocol import Site
@@ -42,8 +43,12 @@ class SiteRecorder:
             path,
             metadata={"site": site.name, "campaign": arm.campaign,
                       "iteration": str(arm.iteration), "dt_s": repr(site.dt),
-                      "steps": str(site.steps), "start_at_ns": str(arm.start_at_ns)},
+                      "steps": str(site.steps), "start_at_ns": str(arm.start_at_ns),
+                      "idhil_version": idhil_version()},
             events=mr.events_channel(site.name), source=site.name, live=live,
+            # The config the coordinator armed the run with (this site ran it with its own
+            # [sites] and [realtime] sections: the deployment, not the run's parameters).
+            attachments={"campaign.toml": ("application/toml", arm.config_toml.encode())},
         )
         self.links_in = [ln for ln in case.links if ln.receiver == site.name]
         self.links_out = [ln for ln in case.links if ln.sender == site.name]
@@ -87,11 +92,11 @@ class SiteRecorder:
         w = self.rec.write
         for sig, held, u, age, stale in received:
             self.stale_at_end[sig] = stale
-            w(self.ch_recv[sig], now_ns, {"k": k, "t": t, "held": held, "u": u,
-                                          "value": held + u, "age": age, "stale": stale},
+            w(self.ch_recv[sig], now_ns, {"k": k, "t": t, "held": held, "correction": u,
+                                          "receiver": held + u, "age": age, "stale": stale},
               live=live)
         for sig, value, seq in sent:
-            w(self.ch_sent[sig], now_ns, {"k": k, "t": t, "value": value, "seq": seq},
+            w(self.ch_sent[sig], now_ns, {"k": k, "t": t, "sender": value, "seq": seq},
               live=live)
         w(self.ch_signals, now_ns, {"k": k, "t": t, "values": dict(zip(self.names, outputs))},
           live=live)

@@ -28,6 +28,8 @@ import socket
 import subprocess
 import sys
 import time
+import tomllib
+from importlib.metadata import version
 from pathlib import Path
 
 import aiomqtt
@@ -40,8 +42,9 @@ from idhil.runtime.broker.mosquitto import Broker, free_port
 from idhil.runtime.campaign.export import export_campaign
 from idhil.runtime.config import schema as config
 from idhil.runtime.realtime.site_launcher import SiteLauncher
-from idhil.runtime.records.mcap import read_messages
+from idhil.runtime.records.mcap import read_messages, summarize
 from idhil.runtime.records.run_record import load_npz, read_archive
+from idhil.runtime.records.verdict import outcome
 from tests.runtime.realtime.agreement import agreement
 from tests.runtime.records.foxglove_client import FoxgloveClient
 from tests.runtime.records.schema_check import invalid_messages
@@ -107,6 +110,35 @@ def test_every_message_of_every_site_mcap_is_valid_against_its_channels_schema(l
             assert stats["steps"] == STEPS and stats["p99_us"] >= stats["p50_us"]
 
 
+def test_every_site_mcap_ends_with_the_verdict_and_carries_the_config_and_version(
+        local_campaign):
+    root, _ = local_campaign
+    # Whatever the coordinator decided (a loaded machine may abort a run), each file says it:
+    # every file whose site sent its record (it had closed the file); a site that vanished
+    # mid-run keeps its file as it left it.
+    reason = json.loads((root / "iter-002" / "summary.json").read_text())["reason"]
+    came = json.loads((root / "iter-002" / "realtime.json").read_text())["sites"]
+    assert came, "no site's record came"
+    for site in ("vehicle", "engine", "battery"):
+        with (root / "iter-002" / f"{site}.mcap").open("rb") as f:
+            reader = make_reader(f)
+            messages = list(reader.iter_messages(log_time_order=False))
+            meta = {md.name: md.metadata for md in reader.iter_metadata()}
+            (config,) = (a for a in reader.iter_attachments() if a.name == "campaign.toml")
+        assert meta["idhil"]["idhil_version"] == version("idhil")
+        assert config.media_type == "application/toml"
+        assert tomllib.loads(config.data.decode())["campaign"]["name"] == "case-study"
+        if site not in came:
+            assert "idhil.verdict" not in meta
+            continue
+        schema, channel, last = messages[-1]
+        log = json.loads(last.data)
+        assert channel.topic == f"/{site}/events" and schema.name == "foxglove.Log"
+        assert log["kind"] == outcome(reason) and reason in log["message"]
+        assert meta["idhil.verdict"]["learned_from"] == str(not reason).lower()
+        assert ("run 2 learned from" in log["message"]) == (not reason)
+
+
 def test_a_realtime_run_records_its_time_base_and_units_and_exports_to_mdf4(local_campaign,
                                                                            tmp_path):
     root, _ = local_campaign
@@ -114,10 +146,16 @@ def test_a_realtime_run_records_its_time_base_and_units_and_exports_to_mdf4(loca
     np.testing.assert_allclose(archive.t, np.arange(STEPS) * 0.01, atol=1e-9)
     assert archive.units["I_cell"].unit == "A" and archive.units["P_batt/delay_ms"].unit == "ms"
     (path,) = export_campaign(root, "mdf", tmp_path, iteration=1)
+    summary = json.loads((root / "iter-001" / "summary.json").read_text())
+    armed = int(summarize(root / "iter-001" / "battery.mcap")["metadata"]["idhil"]["start_at_ns"])
+    assert summary["start_ns"] == armed and summary["start_clock"].startswith("real-time start")
     with MDF(path) as mdf:
         soc = mdf.get("battery.SOC", ignore_invalidation_bits=True)
         assert soc.unit == "-"
         np.testing.assert_array_equal(soc.samples, archive.sites["battery"].signal("SOC"))
+        # The header's start is the instant the coordinator armed step 0 for (to the us).
+        assert abs(mdf.header.start_time.timestamp() * 1e9 - armed) < 1e3
+        assert "real-time start" in mdf.header.description
     with (root / "iter-001" / "battery.mcap").open("rb") as f:
         schemas = make_reader(f).get_summary().schemas.values()
     signals = json.loads(next(s.data for s in schemas if s.name == "idhil.SiteSignals"))
