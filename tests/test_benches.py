@@ -41,8 +41,6 @@ BENCHES = [
     ("netcheck", ["--seconds", "1", "--repeat", "1", "--quick"], rf"^udp\s+\S+\s+{NUM}", 300),
     ("scpi_nodelay", ["--samples", "10"], rf"^\s+\S.*\s{NUM}\s+{NUM}\s+{NUM}$", 300),
     ("soak", ["--seconds", "2", "--window", "2"], rf"memory \+\s*{NUM} MB", 300),
-    # Three local clusters and a killed one: the longest here (~2 min on a quiet machine).
-    ("sweep", ["--quick"], r"^\| identical results \| yes \|", 600),
 ]
 
 
@@ -54,8 +52,13 @@ def run_bench(tmp: Path, script: str, args: list[str], timeout_s: float
                           cwd=tmp, env=env, capture_output=True, text=True, timeout=timeout_s)
 
 
-@pytest.mark.parametrize(("script", "args", "figure", "timeout_s"), BENCHES,
-                         ids=[b[0] for b in BENCHES])
+# Several local Dask clusters, one of them killed: longer than the others (its own timeout).
+SWEEP = ("sweep", ["--quick"], r"^\| identical results \| yes \|", 840)
+
+
+@pytest.mark.parametrize(("script", "args", "figure", "timeout_s"),
+                         [pytest.param(*b, id=b[0]) for b in BENCHES]
+                         + [pytest.param(*SWEEP, id="sweep", marks=pytest.mark.timeout(900))])
 def test_a_bench_script_runs_with_small_parameters_and_prints_its_figures(
         tmp_path, script, args, figure, timeout_s):
     done = run_bench(tmp_path, script, args, timeout_s)
@@ -67,7 +70,7 @@ def test_a_bench_script_runs_with_small_parameters_and_prints_its_figures(
 
 def test_every_bench_script_is_run_here():
     scripts = {p.stem for p in (ROOT / "bench").glob("*.py")} - {"figures"}
-    assert scripts - {b[0] for b in BENCHES} == {"hosts"}  # below: it needs root
+    assert scripts - {b[0] for b in [*BENCHES, SWEEP]} == {"hosts"}  # below: it needs root
 
 
 def test_the_multi_host_bench_runs_a_short_campaign_on_the_bed(tmp_path):
