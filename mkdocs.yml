@@ -16,6 +16,7 @@ nav:
   - FMU vehicles: fmu.md
   - FMU units and the predictor: fmu-units.md
   - Exports: exports.md
+  - Sweeps: sweeps.md
   - Live view: live-view.md
   - Operator console: console.md
   - netcheck clocks: netcheck.md
