@@ -1,10 +1,25 @@
-"""The one exception family of the bridges: every failure names the URL or device and says
-what went wrong."""
+"""The root of idhil's exceptions, and the one exception family of the bridges: every bridge
+failure names the URL or device and says what went wrong.
+
+The root lives here because bridges/ is the one package of ours that every other may import
+but ilc (which imports only numpy/scipy: its MetricError is turned into a CampaignError where a
+campaign computes the metric). A `UserError` is bad input: the command line prints its message
+as one line and exits with status 2.
+"""
 
 from __future__ import annotations
 
 
-class BridgeError(Exception):
+class IdhilError(Exception):
+    """Base of every exception idhil raises on purpose."""
+
+
+class UserError(IdhilError):
+    """Bad input (a file, a config value, an option, a campaign folder): its message is the
+    one line `idhil` prints before exiting with status 2."""
+
+
+class BridgeError(IdhilError):
     """Base of every error raised by `bridges`. `where` is the URL or device name."""
 
     def __init__(self, where: str, problem: str) -> None:
@@ -48,7 +63,7 @@ class DriverFaulted(BridgeError):
     """The driver latched a fault and went to its safe state; it sends nothing until reset."""
 
 
-class ConfigError(BridgeError):
+class BridgeConfigError(BridgeError):
     """A driver or codec configured inconsistently (a code in the wrong group, limits that
     exclude zero, ...)."""
 

@@ -14,41 +14,30 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import NoReturn
 
+from idhil.bridges.errors import BridgeError, UserError
 from idhil.bridges.transports.lean_can import spare_can_from_asammdf
 from idhil.runtime.config import schema as config_mod
 from idhil.runtime.config.names import LAWS
-from idhil.runtime.config.toml import ConfigError
-from idhil.sim.cycle import CycleError
-from idhil.sim.network import NetworkSpecError
 
 # Commands whose processes talk to rigs and never export: they start without asammdf.
 RIG_COMMANDS = ("run", "standin", "check", "estop")
 
-OS_ERRORS: tuple[type[Exception], ...] = (
-    FileNotFoundError, NotADirectoryError, PermissionError, IsADirectoryError,
-)
+# What the command line turns into one line and exit status 2: bad input (every UserError),
+# a file or socket the system refused, and a device that could not be reached or refused.
+ONE_LINE_ERRORS: tuple[type[Exception], ...] = (UserError, OSError, BridgeError)
 
 
-def _user_errors() -> tuple[type[Exception], ...]:
-    """What bad input raises. Imported only when something went wrong, so that a command
-    that needs little (`idhil estop`) does not pay for the learning stack at start."""
-    from idhil.ilc.metric import MetricError
-    from idhil.runtime.broker.mosquitto import BrokerError
-    from idhil.runtime.broker.secure import SecureError
-    from idhil.runtime.campaign.campaign import CampaignError
-    from idhil.runtime.records.export import ExportError
+class UsageError(UserError):
+    """Bad command-line usage; `prog` is the (sub)command it was given to."""
 
-    return (ConfigError, CycleError, NetworkSpecError, CampaignError, MetricError, *OS_ERRORS,
-            BrokerError, SecureError, ExportError)
-
-
-class UsageError(Exception):
-    """Bad command-line usage; the message is the one line to print."""
+    def __init__(self, message: str, prog: str = "idhil") -> None:
+        super().__init__(message)
+        self.prog = prog
 
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:
-        raise UsageError(f"{self.prog}: {message}")
+        raise UsageError(message, self.prog)
 
 
 class _Version(argparse.Action):
@@ -131,9 +120,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     demo = sub.add_parser("demo", help="the M-ATV case study, sim-only, lockstep")
-    demo.add_argument("--iterations", type=_nonneg_int, default=15)
-    demo.add_argument("--out", default="runs")
-    demo.add_argument("--json", action="store_true")
+    demo.add_argument("--iterations", type=_nonneg_int, default=15,
+                      help="learning iterations after run 0 (default 15)")
+    demo.add_argument("--out", default="runs",
+                      help="folder the campaign folder is made in (default runs)")
+    demo.add_argument("--json", action="store_true", help="print one JSON object on stdout")
 
     camp = sub.add_parser("campaign", help="an ILC campaign (default config: the case study)")
     camp.add_argument("config", nargs="?",
@@ -158,7 +149,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="serve a Foxglove live view on PORT (realtime.live_host)")
 
     standin = sub.add_parser("standin", help="a simulated rig speaking the real protocols")
-    standin.add_argument("kind", choices=("dyno", "cycler"))
+    standin.add_argument("kind", choices=("dyno", "cycler"),
+                         help="the rig: dyno (test-bed controller) or cycler (battery cycler)")
     standin.add_argument("--listen", action="append", required=True, metavar="URL",
                          help="tcp://HOST:PORT, serial+pty://, a serial device, "
                               "can+socketcand://HOST:PORT (repeatable)")
@@ -180,16 +172,18 @@ def build_parser() -> argparse.ArgumentParser:
     est.add_argument("config", nargs="?", help="the campaign's TOML config")
     est.add_argument("--broker", metavar="URL", help="mqtt://HOST:PORT (default: realtime.broker)")
     est.add_argument("--campaign", help="campaign name (default: campaign.name)")
-    est.add_argument("--reason", default="operator emergency stop")
+    est.add_argument("--reason", default="operator emergency stop",
+                     help="why, as the sites record it (default: operator emergency stop)")
     est.add_argument("--clear", action="store_true",
                      help="clear a latched emergency stop (the rigs are ready again)")
 
     sec = sub.add_parser("secure", help="broker access: CA, certificates, passwords, ACL")
     sec_sub = sec.add_subparsers(dest="secure_command", required=True, parser_class=_Parser)
     init = sec_sub.add_parser("init", help="write a TLS mosquitto config with per-site access")
-    init.add_argument("dir")
+    init.add_argument("dir", help="empty folder for the broker config, CA and credentials")
     init.add_argument("--campaign", default="+", help="campaign name the ACL covers (+: any)")
-    init.add_argument("--port", type=int, default=8883)
+    init.add_argument("--port", type=int, default=8883,
+                      help="TLS port the broker listens on (default 8883)")
     init.add_argument("--host", action="append", help="broker host name/IP for its certificate")
     init.add_argument("--bind", default="127.0.0.1", help="address the broker listens on")
     init.add_argument("--force", action="store_true", help="overwrite the files init writes")
@@ -210,11 +204,12 @@ def build_parser() -> argparse.ArgumentParser:
     net.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
 
     rep = sub.add_parser("report", help="(re)generate report.html of a campaign folder")
-    rep.add_argument("dir")
+    rep.add_argument("dir", help="campaign folder")
 
     exp = sub.add_parser("export", help="a campaign's runs as MDF4, CSV or Parquet files")
     exp.add_argument("dir", help="campaign folder")
-    exp.add_argument("--format", required=True, metavar="mdf|csv|parquet")
+    exp.add_argument("--format", required=True, metavar="mdf|csv|parquet",
+                     help="file format: MDF4, CSV or Parquet")
     exp.add_argument("--iteration", type=_nonneg_int, help="this run only (default: every run)")
     exp.add_argument("--out", help="where to write the files (default: DIR/export)")
     return parser
@@ -241,13 +236,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command in RIG_COMMANDS:
             spare_can_from_asammdf()
         return _dispatch(args)
-    except UsageError as exc:
-        print(f"idhil: error: {exc}", file=sys.stderr)
-        return 2
-    except Exception as exc:
-        if not isinstance(exc, _user_errors()):
-            raise
-        print(f"idhil: error: {_one_line(exc)}", file=sys.stderr)
+    except ONE_LINE_ERRORS as exc:
+        prog = exc.prog if isinstance(exc, UsageError) else "idhil"
+        print(f"{prog}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("idhil: interrupted", file=sys.stderr)

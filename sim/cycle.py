@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from idhil.bridges.errors import UserError
+
 KPH = 1.0 / 3.6  # m/s per kph
 # What a cycle file may hold: the longest military and regulatory cycles run an hour or two;
 # six hours of samples at 10 Hz, a few MB of text, is far beyond any of them, while a run's
@@ -24,7 +26,7 @@ MAX_ROWS = 500_000
 MAX_BYTES = 32 << 20
 
 
-class CycleError(ValueError):
+class CycleError(UserError, ValueError):
     """A drive cycle file or window that cannot be used; the message names the problem."""
 
 

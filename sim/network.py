@@ -25,8 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
+from idhil.bridges.errors import UserError
 
-class NetworkSpecError(ValueError):
+
+class NetworkSpecError(UserError, ValueError):
     """A delay SPEC, trace file or network parameter that cannot be used."""
 
 

@@ -184,3 +184,40 @@ def test_the_distribution_installs_every_package_under_the_idhil_namespace():
              for pkg in PACKAGES for p in (ROOT / pkg).rglob("__init__.py")}
     assert set(setup["packages"]) == found
     assert setup["package-dir"] == {f"idhil.{p}": p for p in PACKAGES}
+
+
+def exception_classes() -> Iterator[tuple[str, str]]:
+    """(module, class) of every class of bridges/, sim/ and runtime/ whose name says it is an
+    error or a failure (Error, Failed, Refused, Overrun, Trip...), private ones left out."""
+    words = ("Error", "Failed", "Refused", "Overrun", "Trip", "Timeout", "Down", "Faulted")
+    for mod, path in modules().items():
+        if mod.split(".")[0] == "ilc":
+            continue
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.ClassDef) and not node.name.startswith("_") and \
+                    node.bases and node.name.endswith(words):
+                yield mod, node.name
+
+
+def test_every_exception_of_ours_derives_from_the_one_error_root():
+    import importlib
+
+    from idhil.bridges.errors import IdhilError
+
+    found = list(exception_classes())
+    assert len(found) > 30  # the walk found the classes (bridges alone has 15)
+    bad = [f"{m}.{c}" for m, c in found
+           if not issubclass(getattr(importlib.import_module(f"idhil.{m}"), c), IdhilError)]
+    assert not bad, bad
+
+
+def test_the_error_root_sits_where_every_package_but_ilc_may_import_it():
+    # bridges/ imports no other package of ours, so every package may import its errors;
+    # ilc imports only numpy/scipy: a campaign turns its MetricError into a CampaignError.
+    from idhil.bridges.errors import BridgeError, IdhilError, UserError
+    from idhil.ilc.metric import MetricError
+
+    assert issubclass(UserError, IdhilError) and issubclass(BridgeError, IdhilError)
+    assert not issubclass(BridgeError, UserError)
+    assert not issubclass(MetricError, IdhilError)
+    assert "bridges" in ALLOWED["sim"] and "bridges" in ALLOWED["runtime"]

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
-from idhil.bridges.errors import ConfigError
+from idhil.bridges.errors import BridgeConfigError
 
 GROUPS = {"S": "control", "A": "read", "E": "set"}
 
@@ -47,19 +47,21 @@ class AkCodes:
         for f in fields(self):
             code = getattr(self, f.name)
             if len(code) != 4 or not code.isalpha() or not code.isupper():
-                raise ConfigError("AkCodes", f"{f.name}={code!r} is not 4 letters A-Z")
+                raise BridgeConfigError("AkCodes", f"{f.name}={code!r} is not 4 letters A-Z")
             if code[0] not in GROUPS:
-                raise ConfigError("AkCodes", f"{f.name}={code!r}: group {code[0]!r} is not "
+                raise BridgeConfigError("AkCodes", f"{f.name}={code!r}: group {code[0]!r} is not "
                                   "S (control), A (read) or E (set)")
             if code in seen:
-                raise ConfigError("AkCodes", f"{code} used for both {seen[code]} and {f.name}")
+                raise BridgeConfigError("AkCodes",
+                                        f"{code} used for both {seen[code]} and {f.name}")
             seen[code] = f.name
         for name, group in (("state", "A"), ("errors", "A"), ("version", "A"),
                             ("read_speed", "A"), ("read_torque", "A"), ("read_setpoints", "A"),
                             ("read_watchdog", "A"), ("speed_setpoint", "E"),
                             ("torque_demand", "E"), ("watchdog", "E")):
             if getattr(self, name)[0] != group:
-                raise ConfigError("AkCodes", f"{name} must be a {GROUPS[group]} ({group}) code")
+                raise BridgeConfigError("AkCodes",
+                                        f"{name} must be a {GROUPS[group]} ({group}) code")
 
     def name_of(self, code: str) -> str | None:
         """The field naming `code`, or None for a code this device does not know."""

@@ -16,7 +16,7 @@ import cantools
 from cantools.database.can import Database, Message
 
 from idhil.bridges.codecs.e2e import frame_crc
-from idhil.bridges.errors import ConfigError, FrameError, LimitError
+from idhil.bridges.errors import BridgeConfigError, FrameError, LimitError
 
 CHECKSUM = "Checksum"
 COUNTER = "Counter"
@@ -29,7 +29,8 @@ def load_dbc(name: str) -> Database:
     try:
         text = res.read_text(encoding="ascii")
     except FileNotFoundError:
-        raise ConfigError(f"dbc/{name}.dbc", "no such DBC file in the bridges package") from None
+        raise BridgeConfigError(f"dbc/{name}.dbc",
+                                "no such DBC file in the bridges package") from None
     db = cantools.database.load_string(text, database_format="dbc")
     assert isinstance(db, Database)
     return db
@@ -46,9 +47,10 @@ class MessageCodec:
         names = {s.name: s for s in self.message.signals}
         chk = names.get(CHECKSUM)
         if chk is None or chk.start != 56 or chk.length != 8 or self.length != 8:
-            raise ConfigError(self.where, "expected an 8-byte message with Checksum in byte 7")
+            raise BridgeConfigError(self.where,
+                                    "expected an 8-byte message with Checksum in byte 7")
         if COUNTER not in names:
-            raise ConfigError(self.where, "expected a Counter signal")
+            raise BridgeConfigError(self.where, "expected a Counter signal")
         self.signals = {n: (s.minimum, s.maximum) for n, s in names.items()}
 
     def encode(self, values: Mapping[str, float], counter: int) -> can.Message:

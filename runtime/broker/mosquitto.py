@@ -15,9 +15,11 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from idhil.bridges.errors import UserError
 
-class BrokerError(RuntimeError):
-    pass
+
+class BrokerError(UserError, RuntimeError):
+    """The broker could not be started or reached; the message says why."""
 
 
 def mosquitto_binary() -> str:

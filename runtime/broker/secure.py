@@ -43,6 +43,7 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
+from idhil.bridges.errors import UserError
 from idhil.runtime.broker import topics
 from idhil.runtime.config.names import LINK_ROUTES, SITES
 
@@ -61,7 +62,7 @@ _HOSTNAME = re.compile(r"^(?=.{1,253}$)[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9]
                        r"(\.[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*$")
 
 
-class SecureError(ValueError):
+class SecureError(UserError, ValueError):
     """Bad input to `secure init` (the CLI prints the message and exits with 2)."""
 
 

@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from idhil.bridges.errors import UserError
 from idhil.ilc import feedforward
 from idhil.ilc.law import RunData
 from idhil.ilc.learner import Learner, LearnerState, state_arrays, state_from_arrays
@@ -66,7 +67,7 @@ from idhil.runtime.sites.case_study import CaseStudy, build, link_ranges
 STATE_VERSION = 2  # 2: sealed (campaign.integrity)
 
 
-class CampaignError(RuntimeError):
+class CampaignError(UserError, RuntimeError):
     """A campaign folder that cannot be used (e.g. resuming something that is not one)."""
 
 
@@ -299,7 +300,10 @@ class Campaign:
             # The newest run's own reference, for the report (run 0's is reference.npz).
             self.writer.submit(ref.save_npz, folder / "reference.npz")
             self.writer.submit(_unlink, self.iter_dir(m - 1) / "reference.npz")
-        summary = self._measure(m, record, ref, wall)
+        try:
+            summary = self._measure(m, record, ref, wall)
+        except MetricError as exc:  # ilc imports none of ours: its error becomes a UserError
+            raise CampaignError(f"iteration {m}: {exc}") from None
         summary.update(record.meta.get("summary", {}))
         summary["rig"] = record.meta["rig"]
         before = {s: len(st.events) for s, st in self.states.items()}
@@ -369,7 +373,7 @@ class Campaign:
         # zero in an EV-only window) has no eq. 3 weight; it is left out of E and said so.
         measured = {k: v for k, v in self.baseline_norms.items() if v > 0.0}
         if not measured:
-            raise MetricError("no learned signal has any error in the baseline run")
+            raise CampaignError("no learned signal has any error in the baseline run")
         w = weights(measured)
         e_sys = system_error(norms, w)
         summary["E"] = e_sys

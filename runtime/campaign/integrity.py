@@ -24,10 +24,12 @@ from typing import Any
 
 import numpy as np
 
+from idhil.bridges.errors import UserError
+
 SEAL_KEYS = ("manifest", "sha256")
 
 
-class IntegrityError(ValueError):
+class IntegrityError(UserError, ValueError):
     """A campaign file that does not match its seal; the message names the file."""
 
 

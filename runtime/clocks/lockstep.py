@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from idhil.bridges.errors import UserError
 from idhil.runtime.links import corrections as corrections_mod
 from idhil.runtime.links.predictor import HOLD, Predictor
 from idhil.runtime.links.schedule import LinkSchedule
@@ -30,7 +31,7 @@ from idhil.runtime.sites.protocol import Site, repeatable_step
 MAX_PASSES = 12
 
 
-class AlgebraicLoopError(RuntimeError):
+class AlgebraicLoopError(UserError, RuntimeError):
     """Zero-delay coupling without a fixed point: a cycle of direct feedthrough."""
 
 

@@ -50,6 +50,8 @@ from collections.abc import AsyncIterator
 from dataclasses import asdict, dataclass
 from typing import Any, Protocol
 
+from idhil.bridges.errors import IdhilError
+
 # Upper edges of the lateness histogram bins, in microseconds; the last bin is open-ended.
 LATENESS_BIN_EDGES_US: tuple[int, ...] = (
     1, 2, 5, 10, 20, 50, 100, 200, 500, 1_000, 2_000, 5_000, 10_000,
@@ -126,7 +128,7 @@ class ClockConfig:
             raise ValueError(f"max_missed must be >= 0, got {self.max_missed!r}")
 
 
-class ClockOverrun(RuntimeError):
+class ClockOverrun(IdhilError, RuntimeError):
     """More steps were missed than the "stop" overrun policy allows."""
 
 

@@ -15,10 +15,12 @@ import types
 import typing
 from typing import Any, TypeVar
 
+from idhil.bridges.errors import UserError
+
 T = TypeVar("T")
 
 
-class ConfigError(ValueError):
+class ConfigError(UserError, ValueError):
     """A configuration value that cannot be used; the message starts with the dotted key."""
 
 

@@ -27,6 +27,8 @@ import zlib
 from collections import Counter
 from dataclasses import dataclass
 
+from idhil.bridges.errors import IdhilError
+
 MAGIC = b"IH"
 VERSION = 1
 MAX_VALUES = 16
@@ -34,7 +36,7 @@ HEADER = struct.Struct("<2sBBIIIQqq")
 HEADER_SIZE = HEADER.size  # 40
 
 
-class EnvelopeError(ValueError):
+class EnvelopeError(IdhilError, ValueError):
     """A malformed envelope; `reason` is a short key for the drop counter."""
 
     def __init__(self, reason: str, detail: str) -> None:

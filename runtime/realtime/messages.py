@@ -28,13 +28,15 @@ import json
 from dataclasses import dataclass
 from typing import Any
 
+from idhil.bridges.errors import IdhilError
+
 MAX_CONTROL_BYTES = 4 << 20  # an arm command carries the config (~10 kB); far more is not one
 MAX_SMALL_BYTES = 64 << 10
 STATES = ("ready", "armed", "running", "done", "aborted", "refused", "error", "estopped",
           "gone")
 
 
-class MessageError(ValueError):
+class MessageError(IdhilError, ValueError):
     def __init__(self, reason: str, detail: str) -> None:
         super().__init__(f"{reason}: {detail}")
         self.reason = reason

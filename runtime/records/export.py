@@ -28,11 +28,12 @@ from pathlib import Path
 
 import numpy as np
 
+from idhil.bridges.errors import UserError
 from idhil.runtime.records.run_record import RunArchive, time_base
 from idhil.runtime.records.units import COUPLING_FIELDS
 
 
-class ExportError(ValueError):
+class ExportError(UserError, ValueError):
     """An export that cannot be made (unknown format, a writer's library not installed)."""
 
 

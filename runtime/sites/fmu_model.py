@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from idhil.bridges.errors import IdhilError
 from idhil.runtime.config.toml import ConfigError
 from idhil.runtime.sites.protocol import StepFailed
 
@@ -56,7 +57,7 @@ class FmuStepFailed(FmuError, StepFailed):
     """The FMU failed a step (doStep returned discard/error/fatal, or asked to terminate)."""
 
 
-class StepRefused(Exception):
+class StepRefused(IdhilError):
     """An FMI 3.0 doStep that returned OK but asked the importer to terminate."""
 
 

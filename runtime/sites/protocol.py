@@ -28,6 +28,8 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from idhil.bridges.errors import IdhilError
+
 
 class Site(Protocol):
     name: str
@@ -61,7 +63,7 @@ class RigSite(Site, Protocol):
         ...
 
 
-class StepFailed(Exception):
+class StepFailed(IdhilError):
     """A site's model could not do a step (an FMU's doStep failed): the run cannot go on."""
 
 

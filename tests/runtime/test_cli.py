@@ -154,3 +154,40 @@ def test_a_site_whose_live_view_port_is_taken_exits_2_with_one_line(tmp_path, ca
     err = capsys.readouterr().err.strip()
     assert code == 2 and err.count("\n") == 0, err
     assert f"live view on 127.0.0.1:{port}" in err and "in use" in err
+
+
+def test_a_usage_error_carries_one_prefix_naming_the_subcommand(capsys):
+    code = cli.main(["campaign", "--law", "magic"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert err.startswith("idhil campaign: error: argument --law: invalid choice: 'magic'"), err
+    assert err.count("idhil") == 1, err
+
+
+def test_an_error_after_parsing_says_idhil_once(tmp_path, capsys):
+    code = cli.main(["report", str(tmp_path / "nothing")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.startswith("idhil: error: ") and err.count("idhil") == 1, err
+
+
+def test_every_option_of_every_subcommand_has_a_help_text():
+    import argparse
+
+    def bare(parser: argparse.ArgumentParser, name: str) -> list[str]:
+        out = []
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for sub, p in action.choices.items():
+                    out += bare(p, f"{name} {sub}")
+            elif not action.help:
+                out.append(f"{name} {'/'.join(action.option_strings) or action.dest}")
+        return out
+
+    assert bare(cli.build_parser(), "idhil") == []
+
+
+def test_a_refused_connection_is_one_line_not_a_traceback(capsys):
+    # An OSError without a file name (here: nothing listens on port 1) is bad input too.
+    code = cli.main(["estop", "--broker", "mqtt://127.0.0.1:1"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.count("\n") == 0 and err.startswith("idhil: error: "), err

@@ -132,13 +132,10 @@ def netcheck(args: argparse.Namespace) -> int:
     ends = resolve_ends(args.link, args.site)
     check_options(args, ends)
     say = _stderr
-    try:
-        if ends.probing:
-            return _probe(args, cfg, ends, say)
-        return _measure(args, cfg, ends, say)
-    except NetcheckError as exc:
-        print(f"idhil: error: {exc}", file=sys.stderr)
-        return 2
+    # A NetcheckError is a UserError: the command line prints it as one line, exit 2.
+    if ends.probing:
+        return _probe(args, cfg, ends, say)
+    return _measure(args, cfg, ends, say)
 
 
 def _stderr(line: str) -> None:

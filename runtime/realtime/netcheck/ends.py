@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from idhil.bridges.errors import UserError
 from idhil.runtime.clocks import clock_sync
 from idhil.runtime.clocks.wall_clock import ClockConfig, FixedStepClock
 from idhil.runtime.links.data_plane import DataPlane
@@ -57,7 +58,7 @@ START_MARGIN_S = 0.1  # from the offset series to step 0
 Say = Callable[[str], None]
 
 
-class NetcheckError(RuntimeError):
+class NetcheckError(UserError, RuntimeError):
     """The other end cannot be reached, or stopped answering; the message names it."""
 
 

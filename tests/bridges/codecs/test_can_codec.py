@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from idhil.bridges.codecs.can_codec import MessageCodec, load_dbc
-from idhil.bridges.errors import ConfigError, FrameError, LimitError
+from idhil.bridges.errors import BridgeConfigError, FrameError, LimitError
 
 MESSAGES = [("dyno", "DynoCommand"), ("dyno", "DynoFeedback"), ("cycler", "CyclerCommand"),
             ("cycler", "CyclerFeedback")]
@@ -28,7 +28,7 @@ def test_the_package_ships_both_databases_with_the_agreed_ranges():
     amp = cyc.get_message_by_name("CyclerCommand").get_signal_by_name("CurrentSetpoint")
     assert (volt.minimum, volt.maximum, volt.unit) == (0, 60, "V")
     assert (amp.minimum, amp.maximum, amp.unit) == (-200, 200, "A")
-    with pytest.raises(ConfigError, match="no such DBC"):
+    with pytest.raises(BridgeConfigError, match="no such DBC"):
         load_dbc("nope")
 
 

@@ -11,7 +11,7 @@ from idhil.bridges.backoff import Backoff
 from idhil.bridges.codecs.ak_codes import AkCodes
 from idhil.bridges.codecs.ak_telegram import AkReply, AkStatus
 from idhil.bridges.devices.ak_client import AkClient, AkLinkConfig, AkRefused, number
-from idhil.bridges.errors import ConfigError, FrameError, LinkDown, LinkTimeout
+from idhil.bridges.errors import BridgeConfigError, FrameError, LinkDown, LinkTimeout
 from idhil.sim.standins.dyno_device import DynoDeviceConfig
 from idhil.sim.standins.serve import StandinOptions, start_standin
 
@@ -132,11 +132,11 @@ def test_number_reads_a_data_word_or_says_what_is_wrong():
 def test_device_specific_codes_come_from_config_and_are_checked():
     codes = AkCodes(torque_demand="EALP")
     assert codes.name_of("EALP") == "torque_demand" and codes.name_of("EDRM") is None
-    with pytest.raises(ConfigError, match="group"):
+    with pytest.raises(BridgeConfigError, match="group"):
         AkCodes(start="XSTA")
-    with pytest.raises(ConfigError, match="read"):
+    with pytest.raises(BridgeConfigError, match="read"):
         AkCodes(read_speed="EDRX")
-    with pytest.raises(ConfigError, match="both"):
+    with pytest.raises(BridgeConfigError, match="both"):
         AkCodes(stop="STBY")
-    with pytest.raises(ConfigError, match="4 letters"):
+    with pytest.raises(BridgeConfigError, match="4 letters"):
         AkCodes(start="SST")
