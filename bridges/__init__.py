@@ -10,3 +10,9 @@ cycler). Errors: one family under `bridges.errors.BridgeError`.
 This package imports no other package of the project. SI units inside (A, V, W, N m, rad/s,
 s); device units (rpm) only where a protocol speaks them.
 """
+
+import logging
+
+# A library logs, the application decides where it goes: without a handler of its own
+# (the `idhil` command line configures one), nothing of this package's is printed.
+logging.getLogger(__name__).addHandler(logging.NullHandler())

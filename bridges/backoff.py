@@ -9,12 +9,15 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import itertools
+import logging
 import time
 from collections.abc import Awaitable, Callable, Iterator
 from dataclasses import dataclass
 from typing import Generic, Protocol, TypeVar
 
 from idhil.bridges.errors import BridgeError, ConnectError
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, slots=True)
@@ -59,7 +62,10 @@ async def connect_with_backoff(
         except (BridgeError, OSError) as exc:
             last = exc
         if attempt < backoff.attempts:
-            await asyncio.sleep(next(delays))
+            wait = next(delays)
+            log.debug("%s: attempt %d of %d failed (%s); retrying in %.2f s", where, attempt,
+                      backoff.attempts, last, wait)
+            await asyncio.sleep(wait)
     raise ConnectError(
         where,
         f"gave up after {backoff.attempts} attempts in {time.monotonic() - t0:.2f} s: {last}",
@@ -94,6 +100,7 @@ class Reconnector(Generic[T]):
     async def drop(self) -> None:
         link, self._link = self._link, None
         if link is not None:
+            log.debug("%s: link dropped; the next use reopens it", self.where)
             # the link is already broken; closing it is best effort
             with contextlib.suppress(BridgeError, OSError):
                 await link.close()

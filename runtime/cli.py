@@ -215,24 +215,33 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def configure_logging(args: argparse.Namespace) -> None:
-    """Log lines with time, level and module on stderr. Processes that run unattended (a
-    site, a stand-in, a real-time coordinator) log at INFO; the others only what goes wrong,
-    so that the live table and the final lines stay readable. IDHIL_LOG_LEVEL overrides."""
+def configure_logging(args: argparse.Namespace) -> logging.Handler:
+    """Log lines with time, level and module on stderr, for the `idhil` logger only: a
+    third-party library's INFO lines (numexpr's thread count, ...) are not ours to print, and
+    its warnings still reach stderr through Python's last-resort handler. Processes that run
+    unattended (a site, a stand-in, a real-time coordinator) log at INFO; the others only
+    what goes wrong, so that the live table and the final lines stay readable.
+    IDHIL_LOG_LEVEL overrides. Returns the handler installed (main removes it when the
+    command is done, so that a second call in one process does not print twice)."""
     unattended = args.command in ("run", "standin") or getattr(args, "realtime", False)
     level = os.environ.get("IDHIL_LOG_LEVEL", "INFO" if unattended else "WARNING").upper()
-    logging.basicConfig(
-        level=getattr(logging, level, logging.INFO), stream=sys.stderr,
-        format="%(asctime)s.%(msecs)03d %(levelname)s %(name)s: %(message)s",
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter(
+        "%(asctime)s.%(msecs)03d %(levelname)s %(name)s: %(message)s",
         datefmt="%Y-%m-%dT%H:%M:%S",
-    )
+    ))
+    logger = logging.getLogger("idhil")
+    logger.addHandler(handler)
+    logger.setLevel(getattr(logging, level, logging.INFO))
+    return handler
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
+    handler: logging.Handler | None = None
     try:
         args = parser.parse_args(argv)
-        configure_logging(args)
+        handler = configure_logging(args)
         if args.command in RIG_COMMANDS:
             spare_can_from_asammdf()
         return _dispatch(args)
@@ -243,6 +252,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("idhil: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if handler is not None:
+            logging.getLogger("idhil").removeHandler(handler)
 
 
 def _one_line(exc: BaseException) -> str:

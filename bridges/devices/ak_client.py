@@ -5,6 +5,7 @@ timeout, over any byte stream URL (TCP or serial), reconnecting with backoff aft
 from __future__ import annotations
 
 import asyncio
+import logging
 import time
 from dataclasses import dataclass, field
 
@@ -14,6 +15,8 @@ from idhil.bridges.devices.rate_limit import MinInterval
 from idhil.bridges.errors import DeviceRefused, FrameError, LinkDown, LinkTimeout
 from idhil.bridges.transports.byte_stream import ByteStream
 from idhil.bridges.transports.stream import connect_stream
+
+log = logging.getLogger(__name__)
 
 
 class AkRefused(DeviceRefused):
@@ -91,6 +94,7 @@ class AkClient:
                 if exc.status is not ak.AkStatus.BUSY or time.monotonic() >= deadline:
                     raise
                 self.stats.busy_retries += 1
+                log.debug("%s: %s answered busy; retrying", self.url, code)
 
     async def _once(self, code: str, data: tuple[str, ...], timeout_s: float) -> ak.AkReply:
         cmd = ak.AkCommand(code, self.config.channel, data, self.config.dont_care)
@@ -145,6 +149,8 @@ class AkClient:
                 if reply.code == code or reply.unknown:
                     return reply
                 self.stats.stale_replies += 1
+                log.warning("%s: dropped a %s reply while waiting for %s (an earlier request's "
+                            "late answer)", self.url, reply.code, code)
 
 
 def number(where: str, reply: ak.AkReply, index: int = 0) -> float:

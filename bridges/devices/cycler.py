@@ -22,6 +22,7 @@ discharge.
 from __future__ import annotations
 
 import asyncio
+import logging
 import time
 from dataclasses import dataclass, field
 
@@ -38,6 +39,8 @@ from idhil.bridges.devices.limits import Clamp, ClampLog, check_range, clamp
 from idhil.bridges.devices.safe_state import SafeReport
 from idhil.bridges.errors import BridgeError, DeviceRefused, DriverFaulted, ProtectionTrip
 from idhil.bridges.url import parse_url
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, slots=True)
@@ -216,6 +219,7 @@ class Cycler:
     async def _on_fault(self, exc: BridgeError) -> None:
         if not self.config.safe_on_fault:
             return
+        log.warning("%s: fault latched, going to the safe state: %s", self.where, exc)
         self.fault = exc
         await self.safe_state()
 

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 import math
 import time
 from collections.abc import Awaitable, Callable
@@ -52,6 +53,8 @@ from idhil.bridges.errors import (
     LimitError,
     LinkTimeout,
 )
+
+log = logging.getLogger(__name__)
 
 T = TypeVar("T")
 RPM = math.pi / 30.0  # rad/s per rpm: the device speaks rpm, the driver SI
@@ -172,6 +175,7 @@ class Dyno:
 
     async def _on_fault(self, exc: BridgeError) -> None:
         if self.config.safe_on_fault:
+            log.warning("%s: fault latched, going to the safe state: %s", self.where, exc)
             self.fault = exc
             await self.safe_state()
 

@@ -15,6 +15,7 @@ the 10 ms step path does not pay for that."""
 from __future__ import annotations
 
 import asyncio
+import logging
 from collections.abc import Awaitable
 from typing import TypeVar
 
@@ -24,6 +25,8 @@ from idhil.bridges.codecs.scpi_line import parse_response
 from idhil.bridges.errors import BridgeError, FrameError, LinkDown, LinkTimeout
 from idhil.bridges.transports.byte_stream import ByteStream
 from idhil.bridges.transports.stream import connect_stream
+
+log = logging.getLogger(__name__)
 
 MAX_ERRORS_DRAINED = 20
 T = TypeVar("T")
@@ -105,6 +108,8 @@ class ScpiClient:
                     if not exc.problem.startswith(f"expected {fields} response field"):
                         raise
                     self.stale_replies += 1  # an earlier line's late answer, or truncated
+                    log.warning("%s: dropped a reply to %r of the wrong shape: %s", self.url,
+                                line[:60], exc.problem)
                     misshapen = exc
 
     async def errors(self, timeout_s: float) -> list[se.ScpiErrorEntry]:

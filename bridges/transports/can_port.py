@@ -6,12 +6,15 @@ others."""
 from __future__ import annotations
 
 import asyncio
+import logging
 from collections import deque
 from typing import Protocol
 
 import can
 
 from idhil.bridges.errors import LinkDown, LinkTimeout
+
+log = logging.getLogger(__name__)
 
 
 class CanPort(Protocol):
@@ -49,6 +52,9 @@ class FrameQueue:
         if len(self._queue) >= self._queue_size:
             self._queue.popleft()
             self.dropped += 1
+            if self.dropped == 1:  # said once: a reader that fell behind drops many
+                log.warning("%s: receive queue full (%d frames): dropping the oldest, counted "
+                            "in `dropped`", self.url, self._queue_size)
         self._queue.append(msg)
         self.received += 1
         self._wake()

@@ -37,6 +37,7 @@ Device-specific error numbers (SYST:ERR?):
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -50,6 +51,8 @@ from idhil.sim.run_conditions import SENSOR_SALT
 from idhil.sim.sensor import Sensor
 from idhil.sim.standins.control_lock import ControlLock
 from idhil.sim.standins.scpi_session import ScpiSession
+
+log = logging.getLogger(__name__)
 
 ERR_WATCHDOG = 301
 ERR_CAN_FRAME = 302
@@ -161,6 +164,8 @@ class CyclerDevice:
         self.output_on = on
 
     def _protection_off(self, entry: se.ScpiErrorEntry) -> None:
+        log.warning("cycler stand-in: output off by its protection (%d %s)", entry.code,
+                    entry.text)
         self.output_on = False
         self.protection_tripped = True
         self.push_error(entry)

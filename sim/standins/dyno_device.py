@@ -27,6 +27,7 @@ Device error numbers (ASTF):
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -39,6 +40,8 @@ from idhil.sim.run_conditions import SENSOR_SALT
 from idhil.sim.sensor import Sensor
 from idhil.sim.standins.control_lock import ControlLock
 from idhil.sim.table import UniformTable
+
+log = logging.getLogger(__name__)
 
 RPM = engine.RPM
 
@@ -128,6 +131,7 @@ class DynoDevice:
 
     def add_error(self, number: int) -> None:
         if number not in self.errors:
+            log.warning("dyno stand-in: error %d in its list (state %s)", number, self.state)
             self.errors.append(number)
             self.error_changes += 1
 

@@ -191,3 +191,32 @@ def test_a_refused_connection_is_one_line_not_a_traceback(capsys):
     code = cli.main(["estop", "--broker", "mqtt://127.0.0.1:1"])
     err = capsys.readouterr().err.strip()
     assert code == 2 and err.count("\n") == 0 and err.startswith("idhil: error: "), err
+
+
+def test_the_cli_logs_for_idhil_and_leaves_third_party_info_unprinted(monkeypatch, capsys):
+    import argparse
+    import logging
+
+    # As in a fresh process: no handler on the root logger (pytest installs its own).
+    monkeypatch.setattr(logging.root, "handlers", [])
+    monkeypatch.setattr(logging.root, "level", logging.WARNING)
+    idhil_logger = logging.getLogger("idhil")
+    monkeypatch.setattr(idhil_logger, "handlers", [])
+    handler = cli.configure_logging(argparse.Namespace(command="run"))  # unattended: INFO
+    try:
+        logging.getLogger("numexpr.utils").info("NumExpr defaulting to 2 threads.")
+        logging.getLogger("idhil.runtime.realtime.site_process").info("site ready")
+    finally:
+        idhil_logger.removeHandler(handler)
+    err = capsys.readouterr().err
+    assert "NumExpr" not in err
+    assert "INFO idhil.runtime.realtime.site_process: site ready" in err
+
+
+def test_a_command_leaves_no_log_handler_behind_when_it_is_done(tmp_path, capsys):
+    import logging
+
+    before = list(logging.getLogger("idhil").handlers)
+    for _ in range(2):
+        assert cli.main(["report", str(tmp_path / "nothing")]) == 2
+    assert logging.getLogger("idhil").handlers == before

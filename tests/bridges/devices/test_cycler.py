@@ -4,6 +4,7 @@ safe state, and a set point log with nothing outside the limits."""
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 
@@ -94,7 +95,9 @@ def test_current_set_point_and_readback_over_can_socketcand(run):
     run(main())
 
 
-def test_without_remote_mode_the_cycler_refuses_and_the_driver_latches_a_fault(run):
+def test_without_remote_mode_the_cycler_refuses_and_the_driver_latches_a_fault(run, caplog):
+    caplog.set_level(logging.WARNING, logger="idhil.bridges.devices.cycler")
+
     async def main():
         async with await start_standin("cycler", ["tcp://127.0.0.1:0"], FAST) as s:
             cy = Cycler(CyclerConfig(driver_url(s), timeout_s=0.5))
@@ -110,6 +113,9 @@ def test_without_remote_mode_the_cycler_refuses_and_the_driver_latches_a_fault(r
             await cy.close()
 
     run(main())
+    latched = [r for r in caplog.records if r.name == "idhil.bridges.devices.cycler"]
+    assert len(latched) == 1 and latched[0].levelno == logging.WARNING
+    assert "fault latched" in latched[0].getMessage()
 
 
 def test_can_without_remote_mode_is_refused_too(run):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 import socket
 import time
 from collections.abc import AsyncIterator
@@ -108,12 +109,16 @@ def test_backoff_delays_grow_and_are_capped():
     assert list(Backoff(0.1, 2.0, 0.5, 5).delays()) == [0.1, 0.2, 0.4, 0.5]
 
 
-def test_connect_with_backoff_gives_up_after_its_attempts(run):
+def test_connect_with_backoff_gives_up_after_its_attempts_each_retry_logged(run, caplog):
     url = f"tcp://127.0.0.1:{free_port()}"
     t0 = time.monotonic()
+    caplog.set_level(logging.DEBUG, logger="idhil.bridges.backoff")
     with pytest.raises(ConnectError, match="gave up after 3 attempts"):
         run(connect_with_backoff(url, lambda: connect_stream(url, 0.2), Backoff(0.01, 2, 1, 3)))
     assert time.monotonic() - t0 < 2.0
+    retries = [r for r in caplog.records if r.name == "idhil.bridges.backoff"]
+    assert [r.levelno for r in retries] == [logging.DEBUG] * 2  # before attempts 2 and 3
+    assert url in retries[0].getMessage() and "retrying in" in retries[0].getMessage()
 
 
 def test_reconnector_reopens_a_dropped_link_once_the_server_is_back(run):
