@@ -16,18 +16,21 @@ from collections.abc import Callable, Sequence
 import aiomqtt
 
 from idhil.runtime.broker import topics
-from idhil.runtime.links.data_plane import Deliver, Inbox
+from idhil.runtime.links.data_plane import PlaneBase
 
 
-class MqttPlane:
+class MqttPlane(PlaneBase):
+    """Samples on the site's broker session (`client()`: the session's client, None while
+    there is no connection); nothing to open or close of its own."""
+
     def __init__(
         self, campaign: str, inbound: Sequence[str],
         client: Callable[[], aiomqtt.Client | None],
     ) -> None:
+        super().__init__()
         self._campaign = campaign
         self._inbound = {topics.data(campaign, s) for s in inbound}
         self._client = client
-        self._inbox = Inbox()
         self._tasks: set[asyncio.Task] = set()
         self.unsent = 0  # samples sent while the broker was away
 
@@ -43,12 +46,6 @@ class MqttPlane:
         if topic.value in self._inbound:
             self._inbox.deliver(payload, arrival_ns)
         return True
-
-    def attach(self, deliver: Deliver) -> None:
-        self._inbox.attach(deliver)
-
-    def detach(self) -> None:
-        self._inbox.detach()
 
     def send(self, signal: str, payload: bytes) -> None:
         client = self._client()
@@ -67,7 +64,3 @@ class MqttPlane:
     async def drain(self, timeout_s: float) -> None:
         if self._tasks:
             await asyncio.wait(set(self._tasks), timeout=timeout_s)
-
-    @property
-    def unattached(self) -> int:
-        return self._inbox.unattached

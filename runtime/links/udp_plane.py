@@ -23,7 +23,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from idhil.runtime.links.data_plane import Deliver, Inbox
+from idhil.runtime.links.data_plane import PlaneBase
 
 TAG_BYTES = 16
 
@@ -52,16 +52,18 @@ class _Endpoint(asyncio.DatagramProtocol):
         self.plane.received(data, time.time_ns())
 
 
-class UdpPlane:
-    """Receive endpoints for a site's inputs and one send socket for its outputs."""
+class UdpPlane(PlaneBase):
+    """Receive endpoints for a site's inputs (`inbound`, the signals it receives) and one
+    send socket for its outputs."""
 
     def __init__(self, ports: dict[str, int], hosts: dict[str, str] | None = None,
-                 key: bytes | None = None) -> None:
+                 key: bytes | None = None, inbound: Sequence[str] = ()) -> None:
+        super().__init__()
         self.ports = dict(ports)
         self.hosts = dict(hosts or {})
         self.key = key
-        self.refused = 0  # datagrams whose tag did not check
-        self._inbox = Inbox()
+        self.inbound = tuple(inbound)
+        self._refused = 0  # datagrams whose tag did not check
         self._transports: list[asyncio.DatagramTransport] = []
         self._sender: asyncio.DatagramTransport | None = None
 
@@ -70,10 +72,11 @@ class UdpPlane:
             raise KeyError(f"realtime.udp_ports has no port for signal {signal}")
         return self.hosts.get(signal, "127.0.0.1"), self.ports[signal]
 
-    async def open(self, inbound: Sequence[str]) -> None:
+    async def open(self) -> None:
         """Bind a port for each inbound signal and the socket samples are sent from (on the
         first inbound signal's host: this site's own address)."""
         loop = asyncio.get_running_loop()
+        inbound = self.inbound
         for sig in inbound:
             t, _ = await loop.create_datagram_endpoint(
                 lambda: _Endpoint(self), local_addr=self.address(sig)
@@ -88,16 +91,14 @@ class UdpPlane:
         if self.key is not None:
             body, got = data[:-TAG_BYTES], data[-TAG_BYTES:]
             if len(data) <= TAG_BYTES or not hmac.compare_digest(got, tag(self.key, body)):
-                self.refused += 1
+                self._refused += 1
                 return
             data = body
         self._inbox.deliver(data, arrival_ns)
 
-    def attach(self, deliver: Deliver) -> None:
-        self._inbox.attach(deliver)
-
-    def detach(self) -> None:
-        self._inbox.detach()
+    @property
+    def refused(self) -> int:
+        return self._refused
 
     def send(self, signal: str, payload: bytes) -> None:
         if self._sender is not None:
@@ -105,15 +106,12 @@ class UdpPlane:
                 payload += tag(self.key, payload)
             self._sender.sendto(payload, self.address(signal))
 
-    async def drain(self, timeout_s: float) -> None:
-        return None  # sendto hands the datagram to the kernel at once
+    # drain: PlaneBase's (sendto hands the datagram to the kernel at once)
 
-    @property
-    def unattached(self) -> int:
-        return self._inbox.unattached
-
-    def close(self) -> None:
+    async def close(self) -> None:
         for t in self._transports:
             t.close()
+        self._transports.clear()
         if self._sender is not None:
             self._sender.close()
+            self._sender = None

@@ -49,6 +49,7 @@ from idhil.runtime.config.diff import differing_keys
 from idhil.runtime.config.names import SITES
 from idhil.runtime.config.schema import Config
 from idhil.runtime.config.toml import ConfigError
+from idhil.runtime.links.data_plane import DataPlane
 from idhil.runtime.links.envelope import DropCounter
 from idhil.runtime.links.mqtt_plane import MqttPlane
 from idhil.runtime.links.netem import RELEASE_ALLOWANCE_NS
@@ -104,13 +105,13 @@ class SiteProcess:
         self.refused = DropCounter()  # control-plane messages that failed their schema
         self._tasks: set[asyncio.Task] = set()
         self.inbound = [ln.name for ln in build(cfg).links if ln.receiver == site_name]
-        self.plane: MqttPlane | UdpPlane = self._make_plane()
+        self.plane: DataPlane = self._make_plane()
 
-    def _make_plane(self) -> MqttPlane | UdpPlane:
+    def _make_plane(self) -> DataPlane:
         rt = self.cfg.realtime
         if rt.data_plane == "udp":
             key = read_key(rt.udp_key_file) if rt.udp_key_file else None
-            return UdpPlane(dict(rt.udp_ports), dict(rt.udp_hosts), key)
+            return UdpPlane(dict(rt.udp_ports), dict(rt.udp_hosts), key, self.inbound)
         return MqttPlane(self.campaign, self.inbound, lambda: self.client)
 
     # -- the process -----------------------------------------------------------------------
@@ -122,8 +123,7 @@ class SiteProcess:
                 loop.add_signal_handler(sig, self.stop.set)
         code = 0
         try:
-            if isinstance(self.plane, UdpPlane):
-                await self.plane.open(self.inbound)
+            await self.plane.open()
             await self._serve()
         except Exception as exc:  # whatever it was, the device must end safe: see _wind_down
             log.exception("site %s failed", self.name)
@@ -157,8 +157,7 @@ class SiteProcess:
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(asyncio.shield(self.run_task), 15.0)
         await self.status("gone")
-        if isinstance(self.plane, UdpPlane):
-            self.plane.close()
+        await self.plane.close()
 
     def _abort_run(self, reason: str) -> None:
         if self.run is not None:
@@ -191,9 +190,8 @@ class SiteProcess:
             for t in (topics.control(self.campaign), topics.package(self.campaign, self.name),
                       topics.estop(self.campaign), topics.clear(self.campaign)):
                 await client.subscribe(t, qos=1)
-            if isinstance(self.plane, MqttPlane):
-                for t in self.plane.subscriptions():
-                    await client.subscribe(t, qos=0)
+            for t in self.plane.subscriptions():
+                await client.subscribe(t, qos=0)
             busy = self.run_task is not None and not self.run_task.done()
             await self.status("running" if busy else self._idle_state())
             reader = asyncio.create_task(self._read(client))
@@ -216,8 +214,7 @@ class SiteProcess:
         async for message in client.messages:
             arrival = time.time_ns()
             payload = message.payload if isinstance(message.payload, bytes) else b""
-            if isinstance(self.plane, MqttPlane) and self.plane.dispatch(message.topic, payload,
-                                                                          arrival):
+            if self.plane.dispatch(message.topic, payload, arrival):
                 continue
             try:
                 await self._on_message(message.topic, payload, arrival)
@@ -415,7 +412,7 @@ class SiteProcess:
         if self.latched is not None:
             run.estop(f"{self.latched.principal}: {self.latched.reason}")
         self.plane.attach(p.coupling.receive)
-        refused_before = self.plane.refused if isinstance(self.plane, UdpPlane) else 0
+        refused_before = self.plane.refused
         messages_before = self.refused.as_dict()
         await self.status("armed", iteration=p.arm.iteration, start_at_ns=p.start_ns)
         ticker = asyncio.create_task(publish_progress(
@@ -432,7 +429,7 @@ class SiteProcess:
         finally:
             ticker.cancel()
         result.warnings = p.warnings
-        if isinstance(self.plane, UdpPlane) and self.plane.refused > refused_before:
+        if self.plane.refused > refused_before:
             result.drops["unauthenticated"] = self.plane.refused - refused_before
         for reason, n in self.refused.as_dict().items():  # control-plane messages refused
             if n > messages_before.get(reason, 0):

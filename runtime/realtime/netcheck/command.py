@@ -242,7 +242,7 @@ def _over_plane(args: argparse.Namespace, cfg: Config, ends: Ends,
     """Run `body` on this end's data plane: (a description of the path, its result)."""
     rt = cfg.realtime
     if rt.data_plane == "udp":
-        plane = UdpPlane(dict(rt.udp_ports), dict(rt.udp_hosts))
+        plane = UdpPlane(dict(rt.udp_ports), dict(rt.udp_hosts), inbound=[ends.inbound])
         a, b = (plane.address(s) for s in (ends.link, ends.back))
         where = f"UDP {a[0]}:{a[1]} (back {b[0]}:{b[1]})"
         return where, asyncio.run(_udp(plane, ends.inbound, body))
@@ -257,7 +257,7 @@ def _over_plane(args: argparse.Namespace, cfg: Config, ends: Ends,
 
 async def _udp(plane: UdpPlane, inbound: str, body: Callable[[DataPlane], Awaitable[T]]) -> T:
     try:
-        await plane.open([inbound])
+        await plane.open()
     except OSError as exc:
         host, port = plane.address(inbound)
         raise NetcheckError(f"cannot bind UDP {host}:{port} for {inbound} "
@@ -265,7 +265,7 @@ async def _udp(plane: UdpPlane, inbound: str, body: Callable[[DataPlane], Awaita
     try:
         return await body(plane)
     finally:
-        plane.close()
+        await plane.close()
 
 
 async def _mqtt(broker: str, client_id: str, cfg: Config, ends: Ends,
@@ -289,7 +289,7 @@ async def _mqtt(broker: str, client_id: str, cfg: Config, ends: Ends,
         raise BrokerError(f"broker {broker}: {exc}") from None
 
 
-async def _read(client: aiomqtt.Client, plane: MqttPlane) -> None:
+async def _read(client: aiomqtt.Client, plane: DataPlane) -> None:
     async for message in client.messages:
         arrival = time.time_ns()
         payload = message.payload if isinstance(message.payload, bytes) else b""

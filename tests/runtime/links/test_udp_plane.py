@@ -30,14 +30,13 @@ def sample(value: float) -> bytes:
 def test_an_authenticated_sample_arrives_and_a_forged_one_is_refused(run):
     async def scenario():
         port = udp_port()
-        rx = UdpPlane({"P_gen": port}, key=KEY)
+        rx = UdpPlane({"P_gen": port}, key=KEY, inbound=["P_gen"])
         tx = UdpPlane({"P_gen": port}, key=KEY)
         forger = UdpPlane({"P_gen": port}, key=b"not the campaign's key, at all!!")
         keyless = UdpPlane({"P_gen": port})
         got: list[bytes] = []
-        await rx.open(["P_gen"])
-        for p in (tx, forger, keyless):
-            await p.open([])
+        for p in (rx, tx, forger, keyless):
+            await p.open()
         rx.attach(lambda payload, t: got.append(payload))
         tx.send("P_gen", sample(1.0))
         forger.send("P_gen", sample(2.0))
@@ -47,7 +46,7 @@ def test_an_authenticated_sample_arrives_and_a_forged_one_is_refused(run):
         raw.close()
         await asyncio.sleep(0.2)
         for p in (rx, tx, forger, keyless):
-            p.close()
+            await p.close()
         return got, rx.refused
 
     got, refused = run(scenario())
@@ -81,10 +80,8 @@ def test_a_site_sends_from_the_host_its_inbound_ports_are_on(run):
         battery.settimeout(2.0)
 
         async def send() -> None:
-            vehicle = UdpPlane(ports, hosts)
-            await vehicle.open(["P_batt"])
-            vehicle.send("P_batt_des", b"sample")
-            vehicle.close()
+            async with UdpPlane(ports, hosts, inbound=["P_batt"]) as vehicle:
+                vehicle.send("P_batt_des", b"sample")
 
         run(send())
         payload, (source, _) = battery.recvfrom(100)

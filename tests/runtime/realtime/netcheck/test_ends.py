@@ -24,9 +24,9 @@ def udp_ports() -> dict[str, int]:
 
 
 async def netcheck(plan: ProbePlan, ports: dict[str, int], inject: bytes = b""):
-    tx, rx = UdpPlane(ports), UdpPlane(ports)
-    await tx.open(["P_batt"])
-    await rx.open(["P_batt_des"])
+    tx, rx = UdpPlane(ports, inbound=["P_batt"]), UdpPlane(ports, inbound=["P_batt_des"])
+    await tx.open()
+    await rx.open()
     try:
         measuring = asyncio.create_task(
             MeasureEnd(rx, WIRE, "P_batt", "vehicle", wait_s=5.0, linger_s=0.05).run())
@@ -36,8 +36,8 @@ async def netcheck(plan: ProbePlan, ports: dict[str, int], inject: bytes = b""):
         probed = await ProbeEnd(tx, WIRE, plan).run()
         return probed, await measuring
     finally:
-        tx.close()
-        rx.close()
+        await tx.close()
+        await rx.close()
 
 
 def test_the_measured_delay_is_the_emulated_one_and_exactly_the_emulated_losses(run):
@@ -70,9 +70,9 @@ def test_a_probing_end_started_again_begins_a_fresh_run_at_the_measuring_end(run
     ports = udp_ports()
 
     async def restarted():
-        tx, rx = UdpPlane(ports), UdpPlane(ports)
-        await tx.open(["P_batt"])
-        await rx.open(["P_batt_des"])
+        tx, rx = UdpPlane(ports, inbound=["P_batt"]), UdpPlane(ports, inbound=["P_batt_des"])
+        await tx.open()
+        await rx.open()
         try:
             measure = MeasureEnd(rx, WIRE, "P_batt", "vehicle", wait_s=5.0, linger_s=0.05)
             measuring = asyncio.create_task(measure.run())
@@ -88,8 +88,8 @@ def test_a_probing_end_started_again_begins_a_fresh_run_at_the_measuring_end(run
             probed = await ProbeEnd(tx, replace(WIRE, session=2), again).run()
             return probed, await measuring, measure.drops.as_dict()
         finally:
-            tx.close()
-            rx.close()
+            await tx.close()
+            await rx.close()
 
     probed, m, drops = run(restarted())
     s = m.summary()
@@ -100,13 +100,13 @@ def test_a_probing_end_started_again_begins_a_fresh_run_at_the_measuring_end(run
 
 def test_the_probing_end_gives_up_on_a_receiver_that_never_answers(run):
     async def alone():
-        tx = UdpPlane(udp_ports())
-        await tx.open(["P_batt"])
+        tx = UdpPlane(udp_ports(), inbound=["P_batt"])
+        await tx.open()
         try:
             plan = ProbePlan("P_batt_des", "P_batt", "battery", 10, 0.01, wait_s=0.3)
             await ProbeEnd(tx, WIRE, plan).run()
         finally:
-            tx.close()
+            await tx.close()
 
     with pytest.raises(NetcheckError, match="no answer from the battery end of P_batt_des"):
         run(alone())
@@ -114,12 +114,12 @@ def test_the_probing_end_gives_up_on_a_receiver_that_never_answers(run):
 
 def test_the_measuring_end_gives_up_on_a_sender_that_never_comes(run):
     async def alone():
-        rx = UdpPlane(udp_ports())
-        await rx.open(["P_batt_des"])
+        rx = UdpPlane(udp_ports(), inbound=["P_batt_des"])
+        await rx.open()
         try:
             await MeasureEnd(rx, WIRE, "P_batt", "vehicle", wait_s=0.2).run()
         finally:
-            rx.close()
+            await rx.close()
 
     with pytest.raises(NetcheckError, match=r"nothing from the vehicle end within 0\.2 s"):
         run(alone())
