@@ -59,6 +59,7 @@ import numpy as np
 
 from idhil.runtime.campaign.campaign import Campaign, reference_differences
 from idhil.runtime.campaign.floor import deviation_floor
+from idhil.runtime.campaign.summary import IterationSummary
 from idhil.runtime.config import schema as config
 
 DEVIATIONS = ("P_batt_des", "P_eng_dmd", "P_gen", "P_batt", "v_kph", "SOC_pct", "fuel_g")
@@ -138,7 +139,7 @@ def uncompensated(cfg: config.Config) -> dict[str, float]:
     """The deviations of run 0 with receivers that hold the newest sample."""
     camp = Campaign.in_memory(replace(cfg, ilc=replace(cfg.ilc, predictor="none")))
     camp.run(0)
-    return camp.summaries[0]["reference_rms"]
+    return camp.summaries[0].reference_rms
 
 
 def replayed(camp: Campaign, base: dict[str, float], count: int
@@ -147,7 +148,7 @@ def replayed(camp: Campaign, base: dict[str, float], count: int
     more runs; the scatter is the worst ratio of one replay's 2-s window of battery-power
     deviation to another's, over the windows the other deviates by JUDGED_W or more in
     (what the same trajectory makes of a window from run to run, by chance)."""
-    first = camp.summaries[-1]["index"] + 1
+    first = camp.summaries[-1].index + 1
     runs, wins = [], []
     for m in range(first, first + count):
         rec, ref = camp.run_lockstep(m)[0], camp.reference(m)
@@ -172,7 +173,7 @@ def run_row(sc: dict[str, Any], seed: int | None = None, replays: int = REPLAYS
     modes: list[tuple[int, float]] = []
     finish = camp.finish
 
-    def measured(m: int, rec: Any, wall: float) -> dict[str, Any]:
+    def measured(m: int, rec: Any, wall: float) -> IterationSummary:
         per_run.append(windows(rec, camp.reference(m)))
         modes.append(mode_steps_off(rec, camp.reference(m)))
         return finish(m, rec, wall)
@@ -183,16 +184,16 @@ def run_row(sc: dict[str, Any], seed: int | None = None, replays: int = REPLAYS
     s = camp.summaries
     last = s[-1]
     floor = camp.floor_ratio() or 0.0
-    ratios = [x["E_ratio"] for x in s]
+    ratios = [x.E_ratio for x in s]
     best, rise = ratios[0], 0.0
     for r in ratios[1:]:
         if r > 1.25 * floor:
             rise = max(rise, r / best - 1.0)
         best = min(best, r)
-    down = {k: 1.0 - last["reference_rms"][k] / base[k] for k in DEVIATIONS if base[k] > 0}
-    down_run0 = {k: 1.0 - last["reference_rms"][k] / s[0]["reference_rms"][k]
-                 for k in DEVIATIONS if s[0]["reference_rms"][k] > 0}
-    down_5 = ({k: 1.0 - s[5]["reference_rms"][k] / base[k] for k in down}
+    down = {k: 1.0 - last.reference_rms[k] / base[k] for k in DEVIATIONS if base[k] > 0}
+    down_run0 = {k: 1.0 - last.reference_rms[k] / s[0].reference_rms[k]
+                 for k in DEVIATIONS if s[0].reference_rms[k] > 0}
+    down_5 = ({k: 1.0 - s[5].reference_rms[k] / base[k] for k in down}
               if len(s) > 5 else {})
     first = per_run[0]
     judged = first >= JUDGED_W
@@ -206,12 +207,12 @@ def run_row(sc: dict[str, Any], seed: int | None = None, replays: int = REPLAYS
         "name": sc["name"], "preset": sc["preset"], "changes": sc["changes"],
         "iterations": sc["iterations"],
         "E_ratio": {str(m): ratios[m] for m in marks},
-        "E_ratio_internet": s[-1]["E_ratio_internet"],
+        "E_ratio_internet": s[-1].E_ratio_internet,
         "floor_ratio": floor,
         "worst_rise": rise,
         "P_batt_kw": {"uncompensated": base["P_batt"] / 1e3,
-                      "run0": s[0]["reference_rms"]["P_batt"] / 1e3,
-                      "last": last["reference_rms"]["P_batt"] / 1e3},
+                      "run0": s[0].reference_rms["P_batt"] / 1e3,
+                      "last": last.reference_rms["P_batt"] / 1e3},
         "down": down, "down_vs_run0": down_run0, "down_after_5": down_5,
         "floor_down": floor_down, "replays_down": replays_down,
         "replays_2s_scatter": scatter,

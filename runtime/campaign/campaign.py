@@ -31,7 +31,7 @@ import os
 import time
 import zipfile
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -53,6 +53,7 @@ from idhil.runtime.campaign.learning import forecast_share, forecast_target
 from idhil.runtime.campaign.learning import learners as make_learners
 from idhil.runtime.campaign.learning import riders as make_riders
 from idhil.runtime.campaign.references import References
+from idhil.runtime.campaign.summary import IterationSummary, SignalError
 from idhil.runtime.clocks import lockstep
 from idhil.runtime.config import schema as config_mod
 from idhil.runtime.config.schema import Config
@@ -83,7 +84,7 @@ def campaign_state_file(root: Path) -> Path:
 class Progress:
     """What a campaign reports after each iteration (for the live table)."""
 
-    summary: dict[str, Any]
+    summary: IterationSummary
     total: int
 
 
@@ -95,7 +96,7 @@ class Campaign:
     learners: dict[str, Learner]
     riders: dict[str, Learner] = field(default_factory=dict)  # campaign.learning.riders
     states: dict[str, LearnerState] = field(default_factory=dict)
-    summaries: list[dict[str, Any]] = field(default_factory=list)
+    summaries: list[IterationSummary] = field(default_factory=list)
     baseline_norms: dict[str, float] = field(default_factory=dict)
     references: dict[int, RunRecord] = field(default_factory=dict)  # the newest, by run
     _run_case: CaseStudy | None = None  # case.for_run of the newest run asked for
@@ -142,7 +143,7 @@ class Campaign:
         cfg = config_mod.load(root / "campaign.toml")
         camp = cls._assemble(cfg, root)
         try:
-            camp.summaries = list(state["iterations"])
+            camp.summaries = [IterationSummary.from_dict(d) for d in state["iterations"]]
             camp.baseline_norms = {k: float(v) for k, v in state["baseline_norms"].items()}
             if len(camp.summaries) != state["next_iteration"]:
                 raise ValueError("next_iteration disagrees with the iterations recorded")
@@ -249,7 +250,7 @@ class Campaign:
             refs.close()
             self.writer.flush()
 
-    def iterate(self, m: int) -> dict[str, Any]:
+    def iterate(self, m: int) -> IterationSummary:
         """One complete iteration in lockstep: apply, run, measure, learn, persist."""
         record, wall = self.run_lockstep(m)
         reason = verdict(record, self.verdict_rules())
@@ -288,7 +289,7 @@ class Campaign:
         )
         return applied, self.case.schedules(m)
 
-    def finish(self, m: int, record: RunRecord, wall: float) -> dict[str, Any]:
+    def finish(self, m: int, record: RunRecord, wall: float) -> IterationSummary:
         """Measure (against run m's reference), learn (unless aborted) and persist a run
         made with prepare(m)'s feedforward; returns the iteration's summary."""
         folder = self.iter_dir(m)
@@ -304,20 +305,21 @@ class Campaign:
             summary = self._measure(m, record, ref, wall)
         except MetricError as exc:  # ilc imports none of ours: its error becomes a UserError
             raise CampaignError(f"iteration {m}: {exc}") from None
-        summary.update(record.meta.get("summary", {}))
-        summary["rig"] = record.meta["rig"]
         before = {s: len(st.events) for s, st in self.states.items()}
-        summary["convergence"] = {} if record.aborted else self._learn(
-            m, record, summary["E"], summary["E_ratio_internet"])
-        summary["guard_events"] = [  # a rider is rolled back with its link: said once
-            e for s, st in self.states.items() if s in self.learners
-            for e in st.events[before[s] :]
-        ]
+        convergence = {} if record.aborted else self._learn(
+            m, record, summary.E, summary.E_ratio_internet)
+        summary = replace(
+            summary, extra=dict(record.meta.get("summary", {})), rig=record.meta["rig"],
+            convergence=convergence,
+            guard_events=[  # a rider is rolled back with its link: said once
+                e for s, st in self.states.items() if s in self.learners
+                for e in st.events[before[s] :]
+            ])
         learned = {
             f"{s}/{k}": v for s, st in self.states.items() for k, v in state_arrays(st).items()
         }
         self.writer.submit(npz.save, folder / "learner.npz", learned)
-        self.writer.submit(write_json, folder / "summary.json", summary)
+        self.writer.submit(write_json, folder / "summary.json", summary.to_dict())
         self.summaries.append(summary)
         self._save_state()
         # Only the newest learner state is needed to resume; drop the one before it once
@@ -337,7 +339,8 @@ class Campaign:
             coupling[ln.name]["sent"] = _sent(ln, coupling[ln.name]["sender"], sites)
         return coupling
 
-    def _measure(self, m: int, rec: RunRecord, ref: RunRecord, wall: float) -> dict[str, Any]:
+    def _measure(self, m: int, rec: RunRecord, ref: RunRecord, wall: float
+                 ) -> IterationSummary:
         signals, norms = {}, {}
         for s in self.learners:
             c = rec.coupling[s]
@@ -349,22 +352,14 @@ class Campaign:
             else:
                 e = coupling_error(c.sender, c.receiver, s)
             norms[s] = norm(e)
-            signals[s] = {"norm": norms[s], "rms": rms(e)}
-        summary: dict[str, Any] = {
-            "index": m,
-            "aborted": rec.aborted,
-            "reason": rec.reason,
-            "E": None,
-            "E_ratio": None,
-            "E_ratio_internet": None,
-            "floor_ratio": None,
-            "signals": signals,
-            "reference_rms": reference_deviation(rec, ref),
-            "wall_s": wall,
-            "simulated_s": rec.steps * rec.dt,
-            "links": {name: c.stats.as_dict() for name, c in rec.coupling.items()
-                      if c.stats is not None},
-        }
+            signals[s] = SignalError(norms[s], rms(e))
+        summary = IterationSummary(
+            index=m, aborted=rec.aborted, reason=rec.reason, signals=signals,
+            reference_rms=reference_deviation(rec, ref), wall_s=wall,
+            simulated_s=rec.steps * rec.dt,
+            links={name: c.stats.as_dict() for name, c in rec.coupling.items()
+                   if c.stats is not None},
+        )
         if rec.aborted:
             return summary
         if not self.baseline_norms:
@@ -376,12 +371,12 @@ class Campaign:
             raise CampaignError("no learned signal has any error in the baseline run")
         w = weights(measured)
         e_sys = system_error(norms, w)
-        summary["E"] = e_sys
-        summary["E_ratio"] = e_sys / math.sqrt(len(w))
         internet = {s: v for s, v in w.items() if s in self.internet_signals()}
-        if internet:
-            summary["E_ratio_internet"] = system_error(norms, internet) / math.sqrt(len(internet))
-        summary["excluded"] = sorted(set(self.baseline_norms) - set(measured))
+        summary = replace(
+            summary, E=e_sys, E_ratio=e_sys / math.sqrt(len(w)),
+            E_ratio_internet=(system_error(norms, internet) / math.sqrt(len(internet))
+                              if internet else None),
+            excluded=sorted(set(self.baseline_norms) - set(measured)))
         prev = self._previous_complete(m)
         if prev is not None and all("sent" in prev[s] for s in self.learners):
             predictors = self.case.predictors()
@@ -392,7 +387,7 @@ class Campaign:
                     floors[ln.name] = floor.floor_norm(ln, predictors.get(ln.name),
                                                        rec.coupling[ln.name].age, now,
                                                        prev[ln.name]["sent"])
-            summary["floor_ratio"] = floor.ratio(floors, measured)
+            summary = replace(summary, floor_ratio=floor.ratio(floors, measured))
         return summary
 
     def internet_signals(self) -> set[str]:
@@ -403,7 +398,7 @@ class Campaign:
     def floor_ratio(self) -> float | None:
         """The campaign's estimate of the E/E^0 no law can go below (campaign.floor): the
         smallest of its runs' estimates."""
-        found = [s["floor_ratio"] for s in self.summaries if s.get("floor_ratio") is not None]
+        found = [s.floor_ratio for s in self.summaries if s.floor_ratio is not None]
         return min(found) if found else None
 
     def _learn(self, m: int, rec: RunRecord, system_e: float, internet_e: float | None
@@ -450,7 +445,7 @@ class Campaign:
             from idhil.runtime.records.run_record import load_npz
 
             for j in range(m - 1, -1, -1):
-                if j < len(self.summaries) and not self.summaries[j]["aborted"]:
+                if j < len(self.summaries) and not self.summaries[j].aborted:
                     self.last_coupling = self._kept(*load_npz(self.iter_dir(j) / "coupling.npz"))
                     break
         return self.last_coupling
@@ -458,13 +453,15 @@ class Campaign:
     # -- results -----------------------------------------------------------------------------
 
     def result(self) -> dict[str, Any]:
-        done = [s for s in self.summaries if s["E_ratio"] is not None]
-        e0 = done[0]["E"] if done else None
-        reduction = 1.0 - done[-1]["E"] / e0 if done and e0 else None
-        simulated = sum(s["simulated_s"] for s in self.summaries)
-        wall = sum(s["wall_s"] for s in self.summaries)
+        """The campaign as `--json` prints it (each iteration: IterationSummary.to_json)."""
+        done = [s for s in self.summaries if s.E is not None and s.E_ratio is not None]
+        e0 = done[0].E if done else None
+        last = done[-1].E if done else None
+        reduction = 1.0 - last / e0 if last is not None and e0 else None
+        simulated = sum(s.simulated_s for s in self.summaries)
+        wall = sum(s.wall_s for s in self.summaries)
         return {
-            "iterations": [_public(s) for s in self.summaries],
+            "iterations": [s.to_json() for s in self.summaries],
             "reduction": reduction,
             "floor_ratio": self.floor_ratio(),
             "wall_s": wall,
@@ -479,16 +476,16 @@ class Campaign:
         state = {
             "version": STATE_VERSION,
             "next_iteration": self.next_index,
-            "E": [s["E"] for s in self.summaries],
+            "E": [s.E for s in self.summaries],
             "floor_ratio": self.floor_ratio(),
             "baseline_norms": dict(self.baseline_norms),
-            "iterations": list(self.summaries),
+            "iterations": [s.to_dict() for s in self.summaries],
         }
         files = ["campaign.toml", "reference.npz"]
         if self.summaries:
             m = len(self.summaries) - 1
             files.append(f"iter-{m:03d}/learner.npz")
-            done = [j for j, s in enumerate(self.summaries) if not s["aborted"]]
+            done = [j for j, s in enumerate(self.summaries) if not s.aborted]
             if done:
                 files.append(f"iter-{done[-1]:03d}/coupling.npz")
         self.writer.submit(write_sealed, self.root / "state.json", state, files)
@@ -546,14 +543,6 @@ def read_state(root: Path) -> dict[str, Any]:
     if state.get("version") != STATE_VERSION:
         raise CampaignError(f"{state_file}: unsupported state version {state.get('version')}")
     return state
-
-
-def _public(s: dict[str, Any]) -> dict[str, Any]:
-    keys = ("index", "E", "E_ratio", "signals", "reference_rms", "aborted")
-    out = {k: s[k] for k in keys}
-    if s.get("reason"):
-        out["reason"] = s["reason"]
-    return out
 
 
 def _load_record(path: Path, dt: float) -> RunRecord:

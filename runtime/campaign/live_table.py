@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import sys
-from typing import Any, TextIO
+from typing import TextIO
 
 from idhil.runtime.campaign.campaign import Progress
 
@@ -24,26 +24,26 @@ class LiveTable:
         self.out.write("  ".join(c.rjust(w) for c, w in zip(cells, self.widths)) + "\n")
 
     def __call__(self, p: Progress) -> None:
-        s: dict[str, Any] = p.summary
-        self.wall += s["wall_s"]
+        s = p.summary
+        self.wall += s.wall_s
         if self.tty:
             self.out.write("\r\033[K")
-        if s["aborted"]:
-            cells = [str(s["index"]), "aborted"] + [""] * len(self.signals) + ["", ""]
+        if s.aborted:
+            cells = [str(s.index), "aborted"] + [""] * len(self.signals) + ["", ""]
             self._line(cells)
-            self.out.write(f"  run {s['index']} aborted: {s['reason']}\n")
+            self.out.write(f"  run {s.index} aborted: {s.reason}\n")
         else:
-            cells = [str(s["index"]), f"{s['E_ratio']:.4f}"]
-            cells += [f"{s['signals'][k]['rms'] / 1e3:.3f}" for k in self.signals]
-            cells += [f"{s['reference_rms'].get('P_batt', float('nan')) / 1e3:.3f}"]
+            cells = [str(s.index), f"{s.E_ratio:.4f}"]
+            cells += [f"{s.signals[k].rms / 1e3:.3f}" for k in self.signals]
+            cells += [f"{s.reference_rms.get('P_batt', float('nan')) / 1e3:.3f}"]
             cells += [f"{self.wall:.1f}"]
             self._line(cells)
-        for event in s.get("guard_events", ()):
+        for event in s.guard_events:
             self.out.write(f"  guard: {event}\n")
-        for chk in s.get("convergence", {}).values():
+        for chk in s.convergence.values():
             if not chk["monotonic"]:
                 self.out.write(f"  warning: {chk['message']}\n")
-        done = s["index"] + 1
+        done = s.index + 1
         if self.tty and done < p.total:
             filled = int(30 * done / p.total)
             self.out.write(f"[{'#' * filled}{'.' * (30 - filled)}] {done}/{p.total} runs")

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from idhil.runtime.campaign.campaign import CampaignError, read_state
+from idhil.runtime.campaign.summary import IterationSummary
 from idhil.runtime.records.run_record import load_npz
 
 KPH = 3.6
@@ -53,8 +54,8 @@ def write_report(root: Path) -> Path:
 
 
 def _write(root: Path, state: dict[str, Any]) -> Path:
-    summaries: list[dict[str, Any]] = state["iterations"]
-    done = [s for s in summaries if not s["aborted"]]
+    summaries = [IterationSummary.from_dict(d) for d in state["iterations"]]
+    done = [s for s in summaries if not s.aborted]
     figs: list[tuple[str, str]] = []
     plt = _pyplot()
     if plt is None:
@@ -62,14 +63,14 @@ def _write(root: Path, state: dict[str, Any]) -> Path:
     elif done:
         figs.append(("Convergence of the system error E (cf. paper Fig. 11)",
                      _convergence(plt, root, summaries)))
-        first, last = done[0]["index"], done[-1]["index"]
+        first, last = done[0].index, done[-1].index
         c0, _ = load_npz(root / f"iter-{first:03d}" / "coupling.npz")
         cn, sn = load_npz(root / f"iter-{last:03d}" / "coupling.npz")
         ref_path = root / "reference.npz"
         cref = load_npz(ref_path)[0] if ref_path.exists() else None
         own = root / f"iter-{last:03d}" / "reference.npz"  # the last run's, if it differs
         cref_n = load_npz(own)[0] if own.exists() else cref
-        dt = done[0]["simulated_s"] / max(len(c0[next(iter(c0))]["sender"]), 1)
+        dt = done[0].simulated_s / max(len(c0[next(iter(c0))]["sender"]), 1)
         if cref is not None and cref_n is not None:
             figs.append((f"Battery power: no ILC (run {first}), with ILC (run {last}), each "
                          "against its own zero-delay reference (cf. Fig. 12), and the "
@@ -84,28 +85,28 @@ def _write(root: Path, state: dict[str, Any]) -> Path:
     return out
 
 
-def _convergence(plt: Any, root: Path, summaries: list[dict[str, Any]]) -> str:
+def _convergence(plt: Any, root: Path, summaries: list[IterationSummary]) -> str:
     fig, ax = plt.subplots(figsize=(7, 4))
-    done = [s for s in summaries if s["E_ratio"] is not None]
-    idx = [s["index"] for s in done]
-    ax.semilogy(idx, [s["E_ratio"] for s in done], "o-", lw=2,
+    done = [s for s in summaries if s.E_ratio is not None]
+    idx = [s.index for s in done]
+    ax.semilogy(idx, [s.E_ratio for s in done], "o-", lw=2,
                 label="E / E$^0$ (all learned signals)")
-    internet = [(s["index"], s["E_ratio_internet"]) for s in done
-                if s.get("E_ratio_internet") is not None]
+    internet = [(s.index, s.E_ratio_internet) for s in done
+                if s.E_ratio_internet is not None]
     if internet:
         ax.semilogy(*zip(*internet), "s-", lw=1.5,
                     label="E / E$^0$ over the Internet signals (paper Fig. 11)")
-    floors = [(s["index"], s["floor_ratio"]) for s in done if s.get("floor_ratio")]
+    floors = [(s.index, s.floor_ratio) for s in done if s.floor_ratio]
     if floors:
         ax.semilogy(*zip(*floors), "k+", ms=8, label="floor estimated from each pair of runs")
         ax.axhline(min(f for _, f in floors), color="k", ls="--", lw=1,
                    label="floor: the non-repeatable part (campaign estimate)")
     first = done[0] if done else None
-    for name in list(summaries[0]["signals"]) if summaries else []:
-        if first is None or not first["signals"][name]["norm"]:
+    for name in list(summaries[0].signals) if summaries else []:
+        if first is None or not first.signals[name].norm:
             continue
-        n0 = first["signals"][name]["norm"]
-        ax.semilogy(idx, [s["signals"][name]["norm"] / n0 for s in done], ".--", alpha=0.5,
+        n0 = first.signals[name].norm
+        ax.semilogy(idx, [s.signals[name].norm / n0 for s in done], ".--", alpha=0.5,
                     label=f"||e|| / ||e$^0$|| {name}")
     ax.axhline(0.3, color="grey", ls=":", label="paper: 70 % reduction")
     ax.set_xlabel("iteration")
@@ -196,38 +197,36 @@ def _save(plt: Any, fig: Any, path: Path) -> str:
 
 
 def _page(
-    root: Path, state: dict, summaries: list[dict[str, Any]], figs: list, plotted: bool
+    root: Path, state: dict, summaries: list[IterationSummary], figs: list, plotted: bool
 ) -> str:
     e = html.escape
     rows = []
-    names = list(summaries[0]["signals"]) if summaries else []
+    names = list(summaries[0].signals) if summaries else []
     for s in summaries:
-        if s["aborted"]:
-            rows.append(f"<tr><td>{s['index']}</td><td colspan='{len(names) + 3}'>aborted: "
-                        f"{e(s['reason'])}</td></tr>")
+        if s.aborted:
+            rows.append(f"<tr><td>{s.index}</td><td colspan='{len(names) + 3}'>aborted: "
+                        f"{e(s.reason)}</td></tr>")
             continue
-        cells = "".join(f"<td>{s['signals'][n]['rms'] / 1e3:.4f}</td>" for n in names)
-        dev = s["reference_rms"]
+        cells = "".join(f"<td>{s.signals[n].rms / 1e3:.4f}</td>" for n in names)
+        dev = s.reference_rms
         phys = "".join(f"<td>{dev.get(k, float('nan')):.4f}</td>"
                        for k in ("v_kph", "SOC_pct", "fuel_g"))
-        internet = s.get("E_ratio_internet")
-        floor = s.get("floor_ratio")
-        rows.append(f"<tr><td>{s['index']}</td><td>{s['E_ratio']:.4f}</td>"
-                    f"<td>{_num(internet)}</td><td>{_num(floor)}</td>{cells}"
+        rows.append(f"<tr><td>{s.index}</td><td>{_num(s.E_ratio)}</td>"
+                    f"<td>{_num(s.E_ratio_internet)}</td><td>{_num(s.floor_ratio)}</td>{cells}"
                     f"<td>{dev.get('P_batt', float('nan')) / 1e3:.4f}</td>{phys}"
-                    f"<td>{s['wall_s']:.2f}</td></tr>")
+                    f"<td>{s.wall_s:.2f}</td></tr>")
     head = "".join(f"<th>{e(n)} error RMS, kW</th>" for n in names)
-    events = [ev for s in summaries for ev in s.get("guard_events", [])]
-    warnings = [c["message"] for s in summaries for c in s.get("convergence", {}).values()
+    events = [ev for s in summaries for ev in s.guard_events]
+    warnings = [c["message"] for s in summaries for c in s.convergence.values()
                 if not c["monotonic"]]
-    links = summaries[0]["links"] if summaries else {}
+    links = summaries[0].links if summaries else {}
     link_rows = "".join(
         f"<tr><td>{e(n)}</td>" + "".join(f"<td>{st.get(k, float('nan')):.4g}</td>" for k in
         ("delay_mean_ms", "delay_p50_ms", "delay_p99_ms", "delay_max_ms", "lost", "reordered",
          "age_max_steps", "stale_steps")) + "</tr>"
         for n, st in links.items())
-    done = [s for s in summaries if s["E"] is not None]
-    red = 1 - done[-1]["E"] / done[0]["E"] if len(done) > 1 else 0.0
+    done = [s.E for s in summaries if s.E is not None]
+    red = 1 - done[-1] / done[0] if len(done) > 1 else 0.0
     imgs = "".join(f"<h2>{e(title)}</h2><img src='{e(src)}' alt='{e(title)}'>"
                    for title, src in figs)
     if not plotted:

@@ -45,6 +45,7 @@ from idhil.bridges.backoff import Backoff
 from idhil.runtime.broker import topics
 from idhil.runtime.broker.client import diagnose, make_client
 from idhil.runtime.campaign.campaign import Campaign, CampaignError, Progress, write_json
+from idhil.runtime.campaign.summary import IterationSummary
 from idhil.runtime.clocks import clock_sync
 from idhil.runtime.config.names import SITES
 from idhil.runtime.config.schema import dumps
@@ -262,7 +263,7 @@ class Coordinator:
 
     # -- one iteration ---------------------------------------------------------------------
 
-    async def iterate(self, m: int) -> dict[str, Any]:
+    async def iterate(self, m: int) -> IterationSummary:
         camp, cfg = self.camp, self.camp.cfg
         await self._wait_all(lambda s: s in IDLE, cfg.realtime.ready_timeout_s,
                              f"the sites to be ready for run {m}")

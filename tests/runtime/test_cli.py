@@ -39,8 +39,11 @@ def test_baseline_campaign_reports_the_json_contract(tmp_path):
     result = json.loads(out.stdout)
     assert set(result) >= {"iterations", "reduction", "wall_s", "simulated_s", "realtime_factor"}
     (it,) = result["iterations"]
+    assert set(it) == {"index", "E", "E_ratio", "E_ratio_internet", "floor_ratio", "signals",
+                       "reference_rms", "aborted"}
     assert it["index"] == 0 and it["aborted"] is False
     assert it["E_ratio"] == pytest.approx(1.0)
+    assert it["E_ratio_internet"] == pytest.approx(1.0) and it["floor_ratio"] is None
     assert set(it["signals"]) == {"P_batt_des", "P_eng_dmd", "P_gen", "P_batt"}
     assert all(set(v) == {"norm", "rms"} for v in it["signals"].values())
     assert it["reference_rms"]["P_batt"] > 0

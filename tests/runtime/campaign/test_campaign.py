@@ -33,7 +33,7 @@ def test_a_short_campaign_lowers_e(tmp_path):
     cfg = ideal(config.with_overrides(config.default(), window=(0.0, 40.0)))
     camp = Campaign.create(cfg, tmp_path / "c")
     camp.run(5)  # the first learning takes half the gain (ilc.first_gain)
-    ratios = [s["E_ratio"] for s in camp.summaries]
+    ratios = [s.E_ratio for s in camp.summaries]
     assert ratios[0] == pytest.approx(1.0)
     assert ratios[-1] < 0.2
     assert all(b < a for a, b in pairwise(ratios))
@@ -55,7 +55,7 @@ def test_on_rigs_as_they_are_learning_lowers_the_internet_signals_error_to_its_f
     cfg = config.with_overrides(config.default(), window=(0.0, 40.0))
     camp = Campaign.in_memory(replace(cfg, ilc=replace(cfg.ilc, signals=("P_batt_des",))))
     camp.run(5)
-    ratios = [s["E_ratio"] for s in camp.summaries]
+    ratios = [s.E_ratio for s in camp.summaries]
     assert ratios[0] == pytest.approx(1.0)
     # Run 0 has the forecast predictor already (0.2x the uncompensated battery-power
     # deviation), so what is left to learn is a smaller share of its E than without one,
@@ -64,10 +64,15 @@ def test_on_rigs_as_they_are_learning_lowers_the_internet_signals_error_to_its_f
     assert min(ratios[1:]) < 0.75
     # A 40-s window's floor estimates scatter from run to run (0.43-0.64 here): the last
     # run is judged against its own.
-    assert ratios[-1] < 1.5 * camp.summaries[-1]["floor_ratio"]
+    assert ratios[-1] < 1.5 * camp.summaries[-1].floor_ratio
     assert camp.floor_ratio() > 0.1  # the non-repeatable part is there
     for s in camp.summaries[1:]:
-        assert s["E_ratio"] > 0.7 * s["floor_ratio"]  # and learning does not hide it
+        assert s.E_ratio > 0.7 * s.floor_ratio  # and learning does not hide it
+    # --json carries both ratios per iteration (the floor from run 1 on: it needs a run before).
+    its = camp.result()["iterations"]
+    assert [it["E_ratio_internet"] for it in its] == pytest.approx(ratios)  # P_batt_des only
+    assert its[0]["floor_ratio"] is None
+    assert [it["floor_ratio"] for it in its[1:]] == [s.floor_ratio for s in camp.summaries[1:]]
 
 
 # Reference deviations of run 0 of a 60-s campaign whose receivers hold the newest sample,
@@ -83,10 +88,10 @@ def test_ideal_rigs_run_exactly_as_the_models_did_before():
     cfg = replace(cfg, vehicle_site=replace(cfg.vehicle_site, command_generator_filter_s=0.0))
     camp = Campaign.in_memory(replace(cfg, ilc=replace(cfg.ilc, predictor="none")))
     camp.run(1)
-    rms0 = camp.summaries[0]["reference_rms"]
+    rms0 = camp.summaries[0].reference_rms
     assert {k: rms0[k] for k in IDEAL_RUN0_REFERENCE_RMS} == IDEAL_RUN0_REFERENCE_RMS
     assert camp.reference(1) is camp.reference(0)  # every run of an ideal rig is the same
-    assert camp.summaries[1]["rig"]["ideal"] and camp.summaries[1]["rig"]["run_index"] == 1
+    assert camp.summaries[1].rig["ideal"] and camp.summaries[1].rig["run_index"] == 1
 
 
 def test_each_run_is_measured_against_its_own_zero_delay_reference(tmp_path):
@@ -103,7 +108,7 @@ def test_each_run_is_measured_against_its_own_zero_delay_reference(tmp_path):
     ref1 = camp.reference(1)
     assert ref1.signal("battery", "SOC")[0] == draws[1]["soc0"]
     coupling1, _ = load_npz(root / "iter-001" / "coupling.npz")
-    rms = camp.summaries[1]["reference_rms"]["P_batt"]
+    rms = camp.summaries[1].reference_rms["P_batt"]
     d = coupling1["P_batt"]["sender"] - ref1.coupling["P_batt"].sender
     assert rms == pytest.approx(float(np.sqrt(np.mean(d * d))), rel=1e-12)
     # reference.npz holds run 0's, for the report.
@@ -150,8 +155,8 @@ def test_an_aborted_run_leaves_the_learned_trajectory_unchanged(tmp_path):
     camp = Campaign.create(cfg, tmp_path / "c")
     camp.run(2)
     s = camp.summaries
-    assert [x["aborted"] for x in s] == [False, True, False]
-    assert "stale" in s[1]["reason"] and s[1]["E"] is None
+    assert [x.aborted for x in s] == [False, True, False]
+    assert "stale" in s[1].reason and s[1].E is None
     root = tmp_path / "c"
     with np.load(root / "iter-001" / "feedforward.npz") as a, \
             np.load(root / "iter-002" / "feedforward.npz") as b:
@@ -199,7 +204,7 @@ def test_what_rides_along_is_corrected_as_faithfully_as_the_coupling_value():
     camp.run(4)
     off = [rms(r.signal("vehicle", "SOC") - r.signal("battery", "SOC")) for r in records]
     assert off[-1] < 0.01 * off[0]
-    assert "P_batt:SOC" not in camp.summaries[-1]["signals"]  # not part of E
+    assert "P_batt:SOC" not in camp.summaries[-1].signals  # not part of E
 
 
 @pytest.mark.parametrize("adaptive", [False, True])
@@ -224,11 +229,11 @@ def test_e_over_the_internet_signals_is_the_papers_metric_and_physical_deviation
     camp = Campaign.in_memory(cfg)
     camp.run(4)
     first, last = camp.summaries[0], camp.summaries[-1]
-    norm = last["signals"]["P_batt_des"]["norm"] / first["signals"]["P_batt_des"]["norm"]
-    assert last["E_ratio_internet"] == pytest.approx(norm)  # P_batt_des alone crosses it
+    norm = last.signals["P_batt_des"].norm / first.signals["P_batt_des"].norm
+    assert last.E_ratio_internet == pytest.approx(norm)  # P_batt_des alone crosses it
     for key in ("v_kph", "SOC_pct", "fuel_g"):
-        assert first["reference_rms"][key] > 0.0
-        assert last["reference_rms"][key] < 0.1 * first["reference_rms"][key], key
+        assert first.reference_rms[key] > 0.0
+        assert last.reference_rms[key] < 0.1 * first.reference_rms[key], key
 
 
 def rms(x: np.ndarray) -> float:

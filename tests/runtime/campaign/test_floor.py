@@ -75,7 +75,7 @@ def test_a_campaign_finds_the_floor_of_a_known_sensor_noise():
     sigma = 150.0
     camp = Campaign.in_memory(ideal_with_p_gen_noise(sigma))
     camp.run(3)
-    e0 = camp.summaries[0]["signals"]["P_gen"]["norm"]
+    e0 = camp.summaries[0].signals["P_gen"].norm
     found = camp.floor_ratio() * e0
     assert found == pytest.approx(math.sqrt(2 * camp.case.steps) * sigma, rel=0.1)
     assert camp.result()["floor_ratio"] == camp.floor_ratio()
@@ -85,7 +85,7 @@ def test_on_ideal_rigs_the_floor_falls_towards_zero_as_the_campaign_converges():
     cfg = config.with_overrides(config.default(), window=(20.0, 80.0))
     camp = Campaign.in_memory(replace(cfg, rig=replace(cfg.rig, ideal=True)))
     camp.run(6)
-    floors = [s["floor_ratio"] for s in camp.summaries[1:]]
+    floors = [s.floor_ratio for s in camp.summaries[1:]]
     assert floors[-1] < 0.2 * floors[0]
 
 

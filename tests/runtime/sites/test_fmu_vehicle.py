@@ -47,9 +47,9 @@ def test_a_campaign_with_the_fmu_vehicle_matches_the_built_in_run_exactly(
     assert np.array_equal(ours.outputs, theirs.outputs)
     assert np.array_equal(ours.signal("v_ref"), theirs.signal("v_ref"))
     for mine, built_in in zip(camp.summaries, builtin_campaign.summaries, strict=True):
-        assert mine["E"] == built_in["E"]
-        assert mine["reference_rms"] == built_in["reference_rms"]
-    assert camp.summaries[1]["E_ratio"] < 1.0  # and the learning works on it as on the model
+        assert mine.E == built_in.E
+        assert mine.reference_rms == built_in.reference_rms
+    assert camp.summaries[1].E_ratio < 1.0  # and the learning works on it as on the model
 
 
 def test_fmpy_simulates_the_test_fmu_as_the_built_in_step_function_runs(fmus, case):
@@ -132,4 +132,4 @@ def test_under_the_default_forecast_predictor_an_fmu_campaign_assembles_and_lear
     camp = Campaign.in_memory(cfg)
     assert "P_batt_des:P_batt_des_forecast" in camp.all_learners()
     camp.run(1)
-    assert camp.summaries[1]["E_ratio"] < 1.0
+    assert camp.summaries[1].E_ratio < 1.0
