@@ -26,6 +26,7 @@ from idhil.runtime.records import mcap as mr
 from idhil.runtime.records.mcap import LiveSink
 from idhil.runtime.records.site_result import SiteResult
 from idhil.runtime.sites.case_study import CaseStudy
+from idhil.runtime.sites.coupling import ReceivedSample, SentSample
 from idhil.runtime.sites.protocol import Site
 
 
@@ -78,20 +79,20 @@ class SiteRecorder:
         k: int,
         now_ns: int,
         outputs: tuple[float, ...],
-        received: list[tuple[str, float, float, int, bool]],
-        sent: list[tuple[str, float, int]],
+        received: list[ReceivedSample],
+        sent: list[SentSample],
     ) -> None:
         self.k = k
         t = k * self.dt
         live = k % self.live_every == 0
         w = self.rec.write
-        for sig, held, u, age, stale in received:
-            self.stale_at_end[sig] = stale
-            w(self.ch_recv[sig], now_ns, {"k": k, "t": t, "held": held, "u": u,
-                                          "value": held + u, "age": age, "stale": stale},
-              live=live)
-        for sig, value, seq in sent:
-            w(self.ch_sent[sig], now_ns, {"k": k, "t": t, "value": value, "seq": seq},
+        for r in received:
+            self.stale_at_end[r.signal] = r.stale
+            w(self.ch_recv[r.signal], now_ns, {
+                "k": k, "t": t, "held": r.held, "u": r.correction,
+                "value": r.held + r.correction, "age": r.age, "stale": r.stale}, live=live)
+        for s in sent:
+            w(self.ch_sent[s.signal], now_ns, {"k": k, "t": t, "value": s.value, "seq": s.seq},
               live=live)
         w(self.ch_signals, now_ns, {"k": k, "t": t, "values": dict(zip(self.names, outputs))},
           live=live)

@@ -49,6 +49,26 @@ log = logging.getLogger(__name__)
 SampleHook = Callable[[str, Envelope, float, str], None]
 
 
+@dataclass(frozen=True, slots=True)
+class ReceivedSample:
+    """What an inbound link gave the site at one step (the record's received instance)."""
+
+    signal: str  # the link
+    held: float  # the coupling value as held (or predicted), before the correction
+    correction: float  # u(k) added to it: the site applied held + correction
+    age: int  # steps since the held sample was sent
+    stale: bool  # older than the link's staleness limit
+
+
+@dataclass(frozen=True, slots=True)
+class SentSample:
+    """What an outbound link sent at one step (the record's sender instance)."""
+
+    signal: str  # the link
+    value: float  # the coupling value as sent (with the emulated sensor noise)
+    seq: int  # its sequence number
+
+
 @dataclass(frozen=True)
 class CouplingLog:
     """What one site's coupling did in one run, per step k (arrays of the site's length)."""
@@ -129,7 +149,7 @@ class SiteCoupling:
         self._u = {ln.name: np.zeros(n) for ln in self.links_in}
         self._sent = {ln.name: np.full(n, math.nan) for ln in self.links_out}
         self._seq = 0
-        self.received_now: list[tuple[str, float, float, int, bool]] = []
+        self.received_now: list[ReceivedSample] = []
         self.closed = False
 
     def _input_plan(self, site: Site) -> list[tuple[str, int]]:
@@ -218,15 +238,16 @@ class SiteCoupling:
                                                rx.prev_step, k, self.feedforward)
             self._u[sig][k] = corr[0]
             self._held[sig][k] = rx.step
-            self.received_now.append((sig, values[0] - corr[0], corr[0], age, rx.stale(k)))
+            self.received_now.append(
+                ReceivedSample(sig, values[0] - corr[0], corr[0], age, rx.stale(k)))
             applied[sig] = values
         return tuple(reading[idx] if not sig else applied[sig][idx] for sig, idx in self._plan)
 
     def send(
         self, k: int, outputs: tuple[float, ...], origin_ns: int, deadline_ns: int,
-    ) -> list[tuple[str, float, int]]:
+    ) -> list[SentSample]:
         """Send step k's coupling outputs (tag k) through each link's emulated network;
-        returns (link, value sent, seq) for the record."""
+        returns what each link sent, for the record."""
         sent = []
         seq = self._seq
         for ln in self.links_out:
@@ -235,7 +256,7 @@ class SiteCoupling:
             if nz is not None and k < nz.size:
                 values[0] += float(nz[k])
             self._sent[ln.name][k] = values[0]
-            sent.append((ln.name, values[0], seq))
+            sent.append(SentSample(ln.name, values[0], seq))
             env = Envelope(self.campaign_id, self.iteration, name_id(ln.name), seq, k,
                            origin_ns, tuple(values))
             self.netem[ln.name].submit(k, encode(env), deadline_ns)
