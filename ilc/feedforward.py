@@ -34,9 +34,11 @@ class Additive:
 
     kind = "additive"
 
+    # Twin of for_hold() (whole run): tests/ilc/test_feedforward_learner.py keeps them equal.
     def correction(self, k: int, held_hat: float = 0.0) -> float:
         return float(self.u[k]) if 0 <= k < self.u.size else 0.0
 
+    # Twin of correction() (per step): tests/ilc/test_feedforward_learner.py keeps them equal.
     def for_hold(self, age: np.ndarray) -> np.ndarray:
         """u(k) for a receiver that holds the newest sample (no predictor), of age a(k)."""
         return self.trajectory(np.asarray(age, dtype=float))
@@ -72,11 +74,13 @@ class AgeAware:
         ext = np.append(self.c_hat, self.rest)  # index -1 -> rest value
         return ext[np.minimum(np.maximum(j, -1), self.c_hat.size - 1)]
 
+    # Twin of correction() (per step): tests/ilc/test_feedforward_learner.py keeps them equal.
     def for_hold(self, age: np.ndarray) -> np.ndarray:
         """u(k) for a receiver that holds the newest sample (no predictor), of age a(k)."""
         k = np.arange(age.size)
         return self.trajectory(self.values_at(k - np.asarray(age, dtype=np.int64)))
 
+    # Twin of for_hold() (whole run): tests/ilc/test_feedforward_learner.py keeps them equal.
     def correction(self, k: int, held_hat: float) -> float:
         """u(k) when the receiver's prediction of c_hat is held_hat."""
         if not 0 <= k < self.c_hat.size:

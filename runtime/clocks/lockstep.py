@@ -43,6 +43,8 @@ class _Wiring:
     senders: list[tuple[int, int]]  # per link: (sending site, output index of the value)
 
 
+# Twin of clocks.lockstep_generic.run (sample by sample, the real-time path);
+# tests/runtime/clocks/test_lockstep_paths.py keeps them equal sample for sample.
 def run(
     sites: Sequence[Site],
     links: Sequence[LinkSpec],

@@ -32,6 +32,8 @@ from idhil.runtime.sites.protocol import Site
 CAMPAIGN = "lockstep"
 
 
+# Twin of clocks.lockstep.run (the compiled fast path);
+# tests/runtime/clocks/test_lockstep_paths.py keeps them equal sample for sample.
 def run(
     sites: Sequence[Site],
     links: Sequence[LinkSpec],

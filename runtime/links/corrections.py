@@ -45,6 +45,7 @@ def second_point(ln: LinkSpec, p: Predictor, i: int) -> tuple[str, int]:
     return "none", i
 
 
+# Twin of for_run() (whole run, lockstep): tests/runtime/links/test_corrections.py agrees.
 def at_step(
     ln: LinkSpec, p: Predictor, weight: float, values: Sequence[float],
     prev_values: Sequence[float], j: int, jp: int, k: int,
@@ -70,6 +71,7 @@ def at_step(
     return tuple(applied), tuple(corr)
 
 
+# Twin of at_step() (per step, real time): tests/runtime/links/test_corrections.py agrees.
 def for_run(
     links: Sequence[LinkSpec], schedules: Mapping[str, LinkSchedule],
     feedforward: Mapping[str, Feedforward], predictors: Mapping[str, Predictor],

@@ -30,6 +30,8 @@ def delay_ns(delay_ms: np.ndarray | float) -> np.ndarray:
     return np.round(np.asarray(delay_ms, dtype=float) * 1e6).astype(np.int64)
 
 
+# Twin of Netem.submit's release rule (per sample); test_netem.py's
+# test_the_release_rule_and_the_whole_run_rule_agree_to_the_step keeps them to the step.
 def arrival_steps(delay_ms: np.ndarray, dt_ns: int, min_steps: int = 1) -> np.ndarray:
     """ceil(d / dt) in steps (d in whole ns), never below min_steps."""
     steps = -(-delay_ns(delay_ms) // dt_ns)
@@ -57,6 +59,8 @@ class Netem:
         self.dropped = 0
         self.release_late_ns: list[int] = []  # how late each release was, for the record
 
+    # Twin of arrival_steps() (the whole run); test_netem.py's
+    # test_the_release_rule_and_the_whole_run_rule_agree_to_the_step keeps them to the step.
     def submit(self, k: int, payload: bytes, deadline_ns: int) -> None:
         """Release sample k its emulated delay after step k's deadline (at once, if there is
         no emulation for step k)."""

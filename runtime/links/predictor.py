@@ -53,6 +53,7 @@ class Predictor:
     def active(self) -> bool:
         return self.kind != "hold" and not (self.kind == "extrapolate" and self.gain == 0.0)
 
+    # Twin of weights() (whole run): tests/runtime/links/test_predictor.py keeps them equal.
     def weight(self, k: int, j: int, jp: int) -> float:
         """G(k) for a held sample tagged j (the one before: jp; -1 for none)."""
         if j < 0 or not self.active:
@@ -64,6 +65,7 @@ class Predictor:
             return 0.0
         return -self.gain * h / (j - jp)
 
+    # Twin of weight() (per step): tests/runtime/links/test_predictor.py keeps them equal.
     def weights(self, held: np.ndarray, prev: np.ndarray) -> np.ndarray:
         """G(k) for every step of a run, from the held and previous step tags."""
         n = held.size
