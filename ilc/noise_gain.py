@@ -49,7 +49,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import signal
 
-from idhil.ilc.gain_profile import SEGMENT, frequencies
+from idhil.ilc.gain_profile import SEGMENT
 
 _SMOOTH = np.ones(5) / 5.0
 
@@ -107,7 +107,3 @@ def gain(loop_gain: np.ndarray, innovation_density: np.ndarray, noise: np.ndarra
 def carried_after(carried: np.ndarray, k: np.ndarray) -> np.ndarray:
     """p after learning with gain K: what was carried, shrunk, plus a run's noise taken in."""
     return (1.0 - k) ** 2 * carried + k**2
-
-
-def bins(dt: float) -> int:
-    return int(frequencies(dt).size)

@@ -63,9 +63,3 @@ def status_byte(esr: int, ese: int, sre: int, *, errors: bool, mav: bool, ques: 
     stb = ((STB_EAV if errors else 0) | (STB_QUES if ques else 0) | (STB_MAV if mav else 0)
            | (STB_ESB if esr & ese else 0) | (STB_OPER if oper else 0))
     return stb | (STB_MSS if stb & sre & ~STB_MSS else 0)
-
-
-def describe_esr(esr: int) -> str:
-    """`CME+EXE` for the set bits, as a driver reports them."""
-    names = ("OPC", "RQC", "QYE", "DDE", "EXE", "CME", "URQ", "PON")
-    return "+".join(n for i, n in enumerate(names) if esr & (1 << i)) or "none"

@@ -140,7 +140,6 @@ class Dyno:
         self.fault: BridgeError | None = None
         self.last_safe: SafeReport | None = None
         self._speed_ref: float | None = None  # last speed set point sent (rad/s)
-        self._torque_ref = 0.0
         self.watchdog_s: float | None = None  # the AK watchdog as the device read it back
         self.keepalives = 0
         self._keepalive: asyncio.Task[None] | None = None
@@ -267,8 +266,8 @@ class Dyno:
             if time.monotonic() > deadline:
                 raise LinkTimeout(self.ak.url, f"dyno not running {self.config.start_timeout_s} "
                                   f"s after start (state {st.state}{' busy' if st.busy else ''})")
-        speed_set, torque = await self._setpoints()
-        self._speed_ref, self._torque_ref = speed_set, torque
+        speed_set, _ = await self._setpoints()
+        self._speed_ref = speed_set
         return st
 
     async def status(self) -> DynoStatus:
@@ -359,7 +358,7 @@ class Dyno:
         fb = await self.can.exchange(
             {"SpeedSetpoint": w / RPM, "TorqueDemand": t, "Enable": int(enable)}, timeout_s
         )
-        self._speed_ref, self._torque_ref = w, t
+        self._speed_ref = w
         t1 = time.monotonic()
         self.last = DynoReading(
             t1, fb["SpeedMeasured"] * RPM, fb["TorqueMeasured"],

@@ -101,7 +101,6 @@ class Campaign:
     references: dict[int, RunRecord] = field(default_factory=dict)  # the newest, by run
     _run_case: CaseStudy | None = None  # case.for_run of the newest run asked for
     _refs: References | None = None
-    run_wall_s: float = 0.0
     writer: BackgroundWriter = field(default_factory=BackgroundWriter)
     last_coupling: dict[str, dict[str, np.ndarray]] | None = None  # last complete run's
     persist: bool = True
@@ -293,7 +292,6 @@ class Campaign:
         """Measure (against run m's reference), learn (unless aborted) and persist a run
         made with prepare(m)'s feedforward; returns the iteration's summary."""
         folder = self.iter_dir(m)
-        self.run_wall_s += wall
         record.meta["rig"] = self.case_for(m).conditions.as_dict()
         self.writer.submit(record.save_npz, folder / "coupling.npz")
         ref = self.reference(m)

@@ -26,8 +26,6 @@ import numpy as np
 
 from idhil.bridges.errors import UserError
 
-SEAL_KEYS = ("manifest", "sha256")
-
 
 class IntegrityError(UserError, ValueError):
     """A campaign file that does not match its seal; the message names the file."""

@@ -36,7 +36,6 @@ import socket
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import aiomqtt
@@ -426,7 +425,7 @@ class Coordinator:
 
 async def run_realtime(camp: Campaign, broker: str | None, auto: bool, iterations: int,
                        progress: Callable[[Progress], None] | None,
-                       config_path: Path | None = None, live_port: int | None = None) -> None:
+                       live_port: int | None = None) -> None:
     """Run a real-time campaign; without a broker, start a private one and the three sites
     (with live views on live_port, live_port + 1, ... if given)."""
     from idhil.runtime.broker.mosquitto import Broker

@@ -67,11 +67,6 @@ class Clear:
 
 
 @dataclass(frozen=True)
-class Shutdown:
-    pass
-
-
-@dataclass(frozen=True)
 class Estop:
     principal: str  # from the topic, which the broker lets only that principal write
     by: str

@@ -269,9 +269,6 @@ class SiteCoupling:
             return 0
         return self.receivers[self.links_in[0].name].age(k)
 
-    def stale_links(self, k: int) -> list[str]:
-        return [name for name, rx in self.receivers.items() if rx.stale(k)]
-
     # -- the end ---------------------------------------------------------------------------
 
     def close(self) -> CouplingLog:

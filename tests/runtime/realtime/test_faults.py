@@ -61,7 +61,7 @@ def trace(path: Path, fault: Callable[[np.ndarray], None]) -> str:
 
 
 def run_campaign(tmp: Path, inject: Callable[[Rig], None] | None, delay_trace: str = "",
-                 restart_battery_site: bool = False, iterations: int = 1, extra: str = "",
+                 iterations: int = 1, extra: str = "",
                  when: Callable[[Rig], bool] | None = None,
                  cycler_lan: bool = False) -> tuple[Rig, dict]:
     """A campaign of `iterations` + 1 runs on the stand-ins; `inject` runs once `when` holds
