@@ -56,6 +56,7 @@ from idhil.runtime.campaign.references import References
 from idhil.runtime.campaign.summary import IterationSummary, SignalError
 from idhil.runtime.clocks import lockstep
 from idhil.runtime.config import schema as config_mod
+from idhil.runtime.config.names import PredictorKind
 from idhil.runtime.config.schema import Config
 from idhil.runtime.links import corrections
 from idhil.runtime.links.spec import LinkSpec
@@ -427,7 +428,7 @@ class Campaign:
             gain = self.states[ln.name].law.arrays.get("learning_profile")
             p = predictors.get(ln.name)
             f_hat, c_hat = self.states[key].law.arrays.get("c_hat"), applied.get(ln.name)
-            if p is not None and p.kind == "forecast" and value == p.forecast and (
+            if p is not None and p.kind == PredictorKind.FORECAST and value == p.forecast and (
                     f_hat is not None and c_hat is not None):
                 share = forecast_share(self.cfg.ilc, p.horizon, rec.dt)
                 sent = forecast_target(sent, f_hat, c.sender, c_hat, p.horizon, share)

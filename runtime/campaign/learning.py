@@ -38,6 +38,7 @@ from idhil.ilc.age_aware import AgeAwareLaw
 from idhil.ilc.law import Law
 from idhil.ilc.learner import Guard, Learner
 from idhil.ilc.ql_law import QLLaw
+from idhil.runtime.config.names import PredictorKind
 from idhil.runtime.config.schema import IlcConfig
 from idhil.runtime.links import corrections
 from idhil.runtime.links.predictor import Predictor
@@ -84,7 +85,7 @@ def riders(ilc: IlcConfig, dt: float, links: tuple[LinkSpec, ...],
         if not isinstance(law, AgeAwareLaw):
             continue  # an additive law learns the error the prediction leaves as it is
         p = predictors.get(ln.name)
-        forecast = p.forecast if p is not None and p.kind == "forecast" else ""
+        forecast = p.forecast if p is not None and p.kind == PredictorKind.FORECAST else ""
         for i, value in enumerate(ln.values[1:], start=1):
             if value in inputs.get(ln.receiver, ()) or value == forecast:
                 key = corrections.key(ln, i)

@@ -14,7 +14,13 @@ from typing import Any
 
 import tomli_w
 
-from idhil.runtime.config.names import SIGNALS
+from idhil.runtime.config.names import (
+    SIGNALS,
+    DataPlaneKind,
+    Law,
+    OverrunPolicy,
+    PredictorSetting,
+)
 from idhil.runtime.config.toml import ConfigError, from_table, to_table
 from idhil.sim.battery_cell import CellParams
 from idhil.sim.driver import DriverParams
@@ -213,7 +219,7 @@ class LawOverride:
         noise_aware: as ilc.noise_aware. Default: ilc.noise_aware.
     """
 
-    law: str | None = None
+    law: Law | None = None
     kp: float | None = None
     kd: float | None = None
     lead_steps: int | None = None
@@ -296,7 +302,7 @@ class IlcConfig:
     """
 
     signals: tuple[str, ...] = SIGNALS
-    law: str = "age"
+    law: Law = Law.AGE
     kp: float = 0.9
     kd: float = 0.0
     lead_steps: int = 0
@@ -311,7 +317,7 @@ class IlcConfig:
     guard_internet_margin: float = 0.2
     learn_from_degraded: bool = False
     override: dict[str, LawOverride] = field(default_factory=dict)
-    predictor: str = "forecast"
+    predictor: PredictorSetting = PredictorSetting.FORECAST
     predict_links: tuple[str, ...] = ("P_batt_des",)
     predictor_horizon_steps: int = 0
     predictor_gain: float = 0.75
@@ -380,12 +386,12 @@ class RealtimeConfig:
     cert_file: str = ""
     key_file: str = ""
     udp_key_file: str = ""
-    data_plane: str = "mqtt"
+    data_plane: DataPlaneKind = DataPlaneKind.MQTT
     udp_ports: dict[str, int] = field(default_factory=dict)
     udp_hosts: dict[str, str] = field(default_factory=dict)
     start_delay_s: float = 1.5
     spin_s: float = 0.0005
-    overrun: str = "auto"
+    overrun: OverrunPolicy = OverrunPolicy.AUTO
     max_missed: int = 50
     fifo_priority: int = 0
     cpu_affinity: tuple[int, ...] = ()
@@ -655,7 +661,7 @@ def with_overrides(cfg: Config, **kw: Any) -> Config:
         internet = replace(internet, loss=kw["loss"])
     net["internet"] = internet
     if kw.get("law") is not None:
-        ilc = replace(ilc, law=kw["law"])
+        ilc = replace(ilc, law=Law(kw["law"]))
     if kw.get("iterations") is not None:
         camp = replace(camp, iterations=kw["iterations"])
     if kw.get("out") is not None:

@@ -13,6 +13,7 @@ import dataclasses
 import math
 import types
 import typing
+from enum import StrEnum
 from typing import Any, TypeVar
 
 from idhil.bridges.errors import UserError
@@ -69,6 +70,8 @@ def _plain(v: Any) -> Any:
         return {k: _plain(x) for k, x in v.items()}
     if isinstance(v, tuple):
         return [_plain(x) for x in v]
+    if isinstance(v, StrEnum):
+        return v.value
     return v
 
 
@@ -122,6 +125,14 @@ def _convert(hint: Any, value: Any, current: Any, path: str) -> Any:
         if not math.isfinite(value):
             raise ConfigError(f"{path}: expected a finite number, got {value}")
         return float(value)
+    if isinstance(hint, type) and issubclass(hint, StrEnum):
+        if not isinstance(value, str):
+            raise ConfigError(f"{path}: expected a string, got {_show(value)}")
+        if value not in hint._value2member_map_:
+            what = path.rsplit(".", 1)[-1].replace("_", " ")
+            raise ConfigError(f"{path}: unknown {what} '{value}' (expected one of "
+                              f"{', '.join(m.value for m in hint)})")
+        return hint(value)
     if hint is str:
         if not isinstance(value, str):
             raise ConfigError(f"{path}: expected a string, got {_show(value)}")

@@ -31,7 +31,7 @@ from idhil.bridges.transports.can import bus_config
 from idhil.bridges.transports.serial_port import SCHEMES as SERIAL_SCHEMES
 from idhil.bridges.url import parse_url
 from idhil.runtime.config.broker_url import broker_address
-from idhil.runtime.config.names import LAWS, SIGNALS, SITES
+from idhil.runtime.config.names import LAWS, SIGNALS, SITES, DataPlaneKind
 from idhil.runtime.config.toml import ConfigError
 
 if TYPE_CHECKING:  # the schema calls validate: a type-only import, no cycle at run time
@@ -272,10 +272,10 @@ def _deployment(cfg: Config) -> None:
             broker_address(rt.broker)
         except ConfigError as exc:
             raise ConfigError(f"realtime.broker: {exc}") from None
-    if rt.data_plane == "udp":
+    if rt.data_plane == DataPlaneKind.UDP:
         missing = [s for s in SIGNALS if s not in rt.udp_ports]
         _need(not missing, "realtime.udp_ports", f"no port for {', '.join(missing)}")
-    if rt.data_plane == "udp" and not rt.udp_key_file:
+    if rt.data_plane == DataPlaneKind.UDP and not rt.udp_key_file:
         beyond = sorted(h for h in rt.udp_hosts.values() if not _loopback(h))
         _need(not beyond, "realtime.udp_key_file",
               f"UDP samples to {', '.join(beyond)} must be authenticated: give the campaign's "

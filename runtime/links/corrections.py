@@ -25,6 +25,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from idhil.ilc.feedforward import AgeAware, Feedforward
+from idhil.runtime.config.names import PredictorKind
 from idhil.runtime.links.predictor import HOLD, Predictor, apply
 from idhil.runtime.links.schedule import LinkSchedule
 from idhil.runtime.links.spec import LinkSpec
@@ -38,9 +39,9 @@ def key(ln: LinkSpec, i: int) -> str:
 def second_point(ln: LinkSpec, p: Predictor, i: int) -> tuple[str, int]:
     """Where value i's prediction takes R from: ("prev", i) the same value of the sample before,
     ("this", f) value f of the same sample (the forecast), or ("none", i) held as it is."""
-    if p.kind == "extrapolate":
+    if p.kind == PredictorKind.EXTRAPOLATE:
         return "prev", i
-    if p.kind == "forecast":
+    if p.kind == PredictorKind.FORECAST:
         return ("this", ln.values.index(p.forecast)) if i == 0 else ("none", i)
     return "none", i
 

@@ -32,12 +32,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-KINDS = ("hold", "extrapolate", "forecast")
+from idhil.runtime.config.names import PredictorKind
+
+KINDS = tuple(k.value for k in PredictorKind)
 
 
 @dataclass(frozen=True)
 class Predictor:
-    kind: str = "hold"
+    kind: PredictorKind = PredictorKind.HOLD  # a plain string is taken and made a kind
     gain: float = 1.0  # extrapolate: share of the slope followed
     horizon: int = 1  # forecast: steps ahead the sender's forecast is for
     max_steps: int = 30  # a prediction never looks further ahead than this
@@ -46,12 +48,14 @@ class Predictor:
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
             raise ValueError(f"predictor kind '{self.kind}' is not one of {', '.join(KINDS)}")
-        if self.kind == "forecast" and (self.horizon < 1 or not self.forecast):
+        object.__setattr__(self, "kind", PredictorKind(self.kind))
+        if self.kind == PredictorKind.FORECAST and (self.horizon < 1 or not self.forecast):
             raise ValueError("a forecast predictor needs a horizon >= 1 and a riding value")
 
     @property
     def active(self) -> bool:
-        return self.kind != "hold" and not (self.kind == "extrapolate" and self.gain == 0.0)
+        return self.kind != PredictorKind.HOLD and not (
+            self.kind == PredictorKind.EXTRAPOLATE and self.gain == 0.0)
 
     # Twin of weights() (whole run): tests/runtime/links/test_predictor.py keeps them equal.
     def weight(self, k: int, j: int, jp: int) -> float:
@@ -59,7 +63,7 @@ class Predictor:
         if j < 0 or not self.active:
             return 0.0
         h = min(k - j, self.max_steps)
-        if self.kind == "forecast":
+        if self.kind == PredictorKind.FORECAST:
             return h / self.horizon
         if jp < 0 or j <= jp:
             return 0.0
@@ -72,7 +76,7 @@ class Predictor:
         if not self.active:
             return np.zeros(n)
         h = np.minimum(np.arange(n) - held, self.max_steps)
-        if self.kind == "forecast":
+        if self.kind == PredictorKind.FORECAST:
             return np.where(held >= 0, h / self.horizon, 0.0)
         ok = (prev >= 0) & (held > prev)
         span = np.where(ok, held - prev, 1)

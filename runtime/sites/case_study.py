@@ -20,7 +20,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from idhil.runtime.config.names import LINK_ROUTES
+from idhil.runtime.config.names import LINK_ROUTES, PredictorKind, PredictorSetting
 from idhil.runtime.config.schema import Config
 from idhil.runtime.links.predictor import Predictor
 from idhil.runtime.links.receiver import AcceptRules
@@ -181,17 +181,17 @@ def predictors(cfg: Config, links: tuple[LinkSpec, ...]) -> dict[str, Predictor]
     ilc = cfg.ilc
     out: dict[str, Predictor] = {}
     for ln in links:
-        if ln.name not in ilc.predict_links or ilc.predictor == "none":
+        if ln.name not in ilc.predict_links or ilc.predictor == PredictorSetting.NONE:
             continue
-        if ilc.predictor == "forecast":
+        if ilc.predictor == PredictorSetting.FORECAST:
             forecast = next((v for v in ln.values[1:] if v.endswith("_forecast")), "")
             if not forecast:
                 continue  # this sender makes no forecast
             h = horizon_steps(cfg, ln.name)
-            out[ln.name] = Predictor("forecast", horizon=h, forecast=forecast,
+            out[ln.name] = Predictor(PredictorKind.FORECAST, horizon=h, forecast=forecast,
                                      max_steps=ilc.predictor_max_steps or 2 * h)
         else:
-            out[ln.name] = Predictor("extrapolate", ilc.predictor_gain,
+            out[ln.name] = Predictor(PredictorKind.EXTRAPOLATE, ilc.predictor_gain,
                                      max_steps=ilc.predictor_max_steps or 10)
     return out
 

@@ -35,7 +35,7 @@ import numpy as np
 from idhil.runtime.broker.client import broker_address, make_client
 from idhil.runtime.broker.mosquitto import BrokerError
 from idhil.runtime.config import schema as config_mod
-from idhil.runtime.config.names import LINK_ROUTES
+from idhil.runtime.config.names import LINK_ROUTES, DataPlaneKind
 from idhil.runtime.config.schema import Config
 from idhil.runtime.config.toml import ConfigError
 from idhil.runtime.links.data_plane import DataPlane
@@ -241,7 +241,7 @@ def _over_plane(args: argparse.Namespace, cfg: Config, ends: Ends,
                 body: Callable[[DataPlane], Awaitable[T]]) -> tuple[str, T]:
     """Run `body` on this end's data plane: (a description of the path, its result)."""
     rt = cfg.realtime
-    if rt.data_plane == "udp":
+    if rt.data_plane == DataPlaneKind.UDP:
         plane = UdpPlane(dict(rt.udp_ports), dict(rt.udp_hosts), inbound=[ends.inbound])
         a, b = (plane.address(s) for s in (ends.link, ends.back))
         where = f"UDP {a[0]}:{a[1]} (back {b[0]}:{b[1]})"

@@ -127,3 +127,28 @@ def test_the_papers_setup_ships_as_a_preset():
     assert ringing.ilc == cfg.ilc
     ours = config.load("builtin:ringing")
     assert ours.driver == ringing.driver and ours.ilc == config.default().ilc
+
+
+def test_a_kind_reads_and_writes_as_the_string_the_toml_holds(tmp_path):
+    from idhil.runtime.config.names import DataPlaneKind, Law, OverrunPolicy, PredictorSetting
+
+    f = tmp_path / "k.toml"
+    f.write_text('[ilc]\nlaw = "pd"\npredictor = "none"\n[ilc.override.P_gen]\nlaw = "p"\n'
+                 '[realtime]\ndata_plane = "udp"\noverrun = "stop"\n[realtime.udp_ports]\n'
+                 'P_batt_des = 5001\nP_eng_dmd = 5002\nP_gen = 5003\nP_batt = 5004\n')
+    cfg = config.load(f)
+    assert cfg.ilc.law is Law.PD and cfg.ilc.override["P_gen"].law is Law.P
+    assert cfg.ilc.predictor is PredictorSetting.NONE
+    assert cfg.realtime.data_plane is DataPlaneKind.UDP
+    assert cfg.realtime.overrun is OverrunPolicy.STOP
+    table = tomllib.loads(config.dumps(cfg))
+    assert (table["ilc"]["law"], table["realtime"]["data_plane"]) == ("pd", "udp")
+    assert type(table["ilc"]["law"]) is str
+
+
+def test_an_unknown_kind_names_the_key_and_the_kinds(tmp_path):
+    f = tmp_path / "k.toml"
+    f.write_text('[realtime]\ndata_plane = "tcp"\n')
+    with pytest.raises(ConfigError, match=r"realtime.data_plane: unknown data plane 'tcp' "
+                                          r"\(expected one of mqtt, udp\)"):
+        config.load(f)
