@@ -10,6 +10,7 @@ from idhil.ilc.ql_law import p_law
 from idhil.runtime.campaign.campaign import Progress
 from idhil.runtime.campaign.guard_lines import fold
 from idhil.runtime.campaign.live_table import LiveTable
+from idhil.runtime.campaign.summary import IterationSummary, SignalError
 
 SIGNALS = ("P_batt_des", "P_eng_dmd", "P_gen", "P_batt")
 
@@ -45,9 +46,10 @@ def test_other_reasons_and_lines_of_another_shape_are_kept():
 def test_the_live_table_prints_one_guard_line_per_iteration():
     out = io.StringIO()
     table = LiveTable(SIGNALS, out)
-    summary = {"index": 1, "aborted": False, "E_ratio": 0.9, "wall_s": 0.5,
-               "signals": {s: {"rms": 1e3} for s in SIGNALS},
-               "reference_rms": {"P_batt": 2e3}, "guard_events": decisions(1.5)}
+    summary = IterationSummary(
+        index=1, aborted=False, reason="", E_ratio=0.9, wall_s=0.5, simulated_s=5.0,
+        signals={s: SignalError(1e3, 1e3) for s in SIGNALS}, links={},
+        reference_rms={"P_batt": 2e3}, guard_events=decisions(1.5))
     table(Progress(summary, 3))
     guard = [x for x in out.getvalue().splitlines() if x.startswith("  guard: ")]
     assert len(guard) == 1 and all(s in guard[0] for s in SIGNALS)
