@@ -28,7 +28,7 @@ def test_the_yardstick_is_run_0_with_holding_receivers_and_nothing_learned(short
     cfg, _, base = short
     bare = Campaign.in_memory(replace(cfg, ilc=replace(cfg.ilc, predictor="none")))
     bare.run(0)  # bench/fidelity.py's uncompensated run, made as a campaign makes run 0
-    assert base == bare.summaries[0]["reference_rms"]
+    assert base == bare.summaries[0].reference_rms
     assert set(KEYS) <= set(base) and all(base[k] > 0 for k in KEYS)
 
 
