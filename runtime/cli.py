@@ -201,6 +201,13 @@ def build_parser() -> argparse.ArgumentParser:
                      "plot go (default: realtime.out/netcheck)")
     net.add_argument("--wait", type=float, default=60.0, metavar="S",
                      help="how long either end waits for the other, s")
+    net.add_argument("--clock", choices=("pingpong", "system"), default="pingpong",
+                     help="probing end: how the clocks' offset is known: pingpong (estimated "
+                     "NTP-style, default) or system (the lab keeps the clocks synchronised; "
+                     "offset taken as 0 within --clock-bound-ms)")
+    net.add_argument("--clock-bound-ms", type=float, metavar="B",
+                     help="probing end, with --clock system: how far apart the two clocks may "
+                     "be, ms")
     net.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
 
     rep = sub.add_parser("report", help="(re)generate report.html of a campaign folder")
@@ -212,6 +219,13 @@ def build_parser() -> argparse.ArgumentParser:
                      help="file format: MDF4, CSV or Parquet")
     exp.add_argument("--iteration", type=_nonneg_int, help="this run only (default: every run)")
     exp.add_argument("--out", help="where to write the files (default: DIR/export)")
+    exp.add_argument("--time", choices=("run", "cycle", "absolute"), default="run",
+                     help="time axis of t: run (k dt from the run's first step, default), "
+                     "cycle (the drive cycle's time: window start + k dt) or absolute (the "
+                     "wall instant of each step, from the run's recorded start)")
+    exp.add_argument("--window", type=_window, metavar="T0:T1",
+                     help="the steps whose drive-cycle time lies in [T0, T1) s alone (the "
+                     "cycle's time, as campaign --window takes it)")
     return parser
 
 
