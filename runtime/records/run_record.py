@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from idhil.bridges.errors import UserError
 from idhil.runtime.links.stats import LinkStats
 from idhil.runtime.records import npz
 from idhil.runtime.records.units import (
@@ -150,7 +151,7 @@ class RunArchive:
         return lookup(name) or SignalInfo("", "")
 
 
-class ArchiveError(ValueError):
+class ArchiveError(UserError, ValueError):
     """A coupling.npz that cannot be read back as one run: truncated, not an archive, or
     with arrays that disagree on the run's length or names. The message names the file."""
 
