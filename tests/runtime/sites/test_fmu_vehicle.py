@@ -62,7 +62,7 @@ def test_an_fmu_in_km_h_kw_and_percent_runs_as_the_built_in_vehicle_does_in_si(
     theirs = builtin_campaign.reference(0).sites["vehicle"]
     np.testing.assert_allclose(ours.outputs, theirs.outputs, rtol=1e-9, atol=1e-6)
     for mine, built_in in zip(camp.summaries, builtin_campaign.summaries, strict=True):
-        assert mine["E"] == pytest.approx(built_in["E"], rel=1e-9)
+        assert mine.E == pytest.approx(built_in.E, rel=1e-9)
 
 
 def test_fmpy_simulates_the_test_fmu_as_the_built_in_step_function_runs(fmus, case):
