@@ -17,10 +17,12 @@ nav:
   - FMU units and the predictor: fmu-units.md
   - Exports: exports.md
   - Live view: live-view.md
+  - Operator console: console.md
   - netcheck clocks: netcheck.md
   - Models: models.md
   - Configuration reference: configuration.md
   - Architecture: architecture.md
+  - Security: security.md
   - Benchmarks: benchmarks.md
   - Running the benches: benchmarks-running.md
   - Decisions: decisions.md

@@ -16,7 +16,6 @@ from typing import NoReturn
 
 from idhil.bridges.errors import BridgeError, UserError
 from idhil.bridges.transports.lean_can import spare_can_from_asammdf
-from idhil.runtime.config import schema as config_mod
 from idhil.runtime.config.names import LAWS
 
 # Commands whose processes talk to rigs and never export: they start without asammdf.
@@ -88,6 +87,15 @@ def _port(text: str) -> int:
     return n
 
 
+def _console_address(text: str) -> object:
+    from idhil.runtime.realtime.console.address import parse
+
+    try:
+        return parse(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def _nonneg_int(text: str) -> int:
     try:
         n = int(text)
@@ -139,6 +147,9 @@ def build_parser() -> argparse.ArgumentParser:
                       help="real time: run iterations back to back, no operator prompt")
     camp.add_argument("--live", type=_port, metavar="PORT",
                       help="real time, local sites: Foxglove live views on PORT, PORT+1, PORT+2")
+    camp.add_argument("--console", type=_console_address, metavar="[ADDR:]PORT",
+                      help="real time: serve the operator console in a browser on ADDR:PORT "
+                           "(default address: loopback); needs idhil[console]")
 
     run = sub.add_parser("run", help="one real-time site process")
     run.add_argument("config", help="TOML config (the same file as the coordinator's)")
@@ -279,6 +290,7 @@ def _one_line(exc: BaseException) -> str:
 
 def _dispatch(args: argparse.Namespace) -> int:
     if args.command == "config":
+        from idhil.runtime.config import schema as config_mod
         from idhil.runtime.config.commented import dumps_commented
 
         sys.stdout.write(dumps_commented(config_mod.default()))

@@ -15,7 +15,10 @@ What lands in DIR:
     broker/ca.crt                   the CA certificate the broker checks clients against
     <name>/ca.crt, <name>.crt/.key  what principal <name> needs: copy this folder to its machine
     <name>/<name>.toml              the [realtime] keys to merge into its campaign config
-    <site>/data_plane.key           the campaign's key authenticating UDP samples (sites only)
+    <site>/links/<signal>.key       the key of each link the site sends or receives: it is
+                                    written for the signal's sender and receiver only
+    operator/console.token          the token the operator console's actions need (its
+                                    browser login: `campaign --realtime --console`)
 
 Principals: the three sites (vehicle, engine, battery), the operator (the coordinator) and the
 e-stop button (`idhil estop`: its own certificate, so pressing it never takes over the
@@ -30,11 +33,10 @@ import argparse
 import datetime as dt
 import ipaddress
 import os
-import pwd
 import re
 import secrets
 import stat
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import tomli_w
@@ -44,13 +46,11 @@ from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from idhil.bridges.errors import UserError
-from idhil.runtime.broker import topics
-from idhil.runtime.config.names import LINK_ROUTES, SITES
+from idhil.runtime.broker.acl import ESTOP, OPERATOR, PRINCIPALS, acl_text
+from idhil.runtime.broker.mosquitto import BROKER_USER, broker_owner
+from idhil.runtime.config.names import LINK_ROUTES
 
-OPERATOR = "operator"
-ESTOP = "estop"  # the operator's emergency-stop button
-PRINCIPALS = (*SITES, OPERATOR, ESTOP)
-BROKER_USER = "mosquitto"  # whom mosquitto drops to when started as root (its `user` default)
+__all__ = ["ESTOP", "OPERATOR", "PRINCIPALS", "acl_text", "init", "secure_command"]
 
 CA_DAYS = 3650
 LEAF_DAYS = 825  # the longest leaf lifetime common TLS stacks accept without complaint
@@ -76,7 +76,8 @@ class PrincipalFiles:
     cert_file: Path
     key_file: Path
     config_file: Path  # the [realtime] TOML snippet
-    udp_key_file: Path | None = None  # sites: the data plane's key
+    link_key_files: dict[str, Path] = field(default_factory=dict)  # signal -> its link's key
+    console_token_file: Path | None = None  # the operator: the console's token
     @property
     def username(self) -> str:
         return self.name
@@ -98,52 +99,6 @@ class SecureLayout:
     mosquitto_conf: Path
     acl_file: Path
     principals: dict[str, PrincipalFiles]
-
-
-def sent_signals(site: str) -> tuple[str, ...]:
-    """Coupling signals `site` publishes (from the case study's link routes)."""
-    return tuple(sig for sig, (src, _values, _dst) in LINK_ROUTES.items() if src == site)
-
-
-def received_signals(site: str) -> tuple[str, ...]:
-    """Coupling signals `site` subscribes to."""
-    return tuple(sig for sig, (_src, _values, dst) in LINK_ROUTES.items() if dst == site)
-
-
-def acl_text(campaign: str = "+") -> str:
-    """The mosquitto ACL: per user (a certificate's common name), what it may write and read;
-    everything else is denied.
-
-    A site writes its own data signals, status (also its last will, which mosquitto checks
-    against the ACL at CONNECT), pong, record, progress and its own e-stop topic (its
-    supervisor); it reads the data it receives, control, its own package, every e-stop and the
-    clear. Only the operator writes control and packages; it reads status, pong, record,
-    progress and e-stops of every site, and raises and clears e-stops. The e-stop button
-    writes its own e-stop and the clear.
-    """
-    def t(*parts: str) -> str:
-        return "/".join((topics.ROOT, campaign, *parts))
-
-    lines = [
-        "# Written by `idhil secure init`. Only the topics listed are accessible; the lines",
-        "# before the first `user` apply to anonymous clients, and there are none.",
-    ]
-    for site in SITES:
-        lines += ["", f"user {site}"]
-        lines += [f"topic write {t('data', sig)}" for sig in sent_signals(site)]
-        lines += [f"topic write {t(kind, site)}"
-                  for kind in ("status", "pong", "record", "progress", "estop")]
-        lines += [f"topic read {t('data', sig)}" for sig in received_signals(site)]
-        lines += [f"topic read {t('control')}", f"topic read {t('package', site)}",
-                  f"topic read {t('estop', '+')}", f"topic read {t('clear')}"]
-    lines += ["", f"user {OPERATOR}",
-              f"topic write {t('control')}", f"topic write {t('package', '+')}",
-              f"topic write {t('estop', OPERATOR)}", f"topic readwrite {t('clear')}"]
-    lines += [f"topic read {t(kind, '+')}"
-              for kind in ("status", "pong", "record", "progress", "estop")]
-    lines += ["", f"user {ESTOP}", f"topic write {t('estop', ESTOP)}",
-              f"topic write {t('clear')}", f"topic read {t('status', '+')}"]
-    return "\n".join(lines) + "\n"
 
 
 def mosquitto_conf_text(layout: SecureLayout, bind: str) -> str:
@@ -193,7 +148,7 @@ def init(
     hosts = _check_hosts(hosts)
     _check_bind(bind)
     root = _check_destination(dir, force)
-    owner = _broker_owner()
+    owner = broker_owner()
     if owner is not None:
         _check_reachable(root, owner)
     layout = _plan(root, campaign, hosts, port)
@@ -228,7 +183,10 @@ def _plan(root: Path, campaign: str, hosts: tuple[str, ...], port: int) -> Secur
             name=name, folder=root / name, ca_file=root / name / "ca.crt",
             cert_file=root / name / f"{name}.crt", key_file=root / name / f"{name}.key",
             config_file=root / name / f"{name}.toml",
-            udp_key_file=root / name / "data_plane.key" if name in SITES else None,
+            link_key_files={sig: root / name / "links" / f"{sig}.key"
+                            for sig, (src, _values, dst) in LINK_ROUTES.items()
+                            if name in (src, dst)},
+            console_token_file=root / name / "console.token" if name == OPERATOR else None,
         )
         for name in PRINCIPALS
     }
@@ -279,10 +237,10 @@ def _write_server(layout: SecureLayout, ca_key: ec.EllipticCurvePrivateKey,
 def _write_principals(layout: SecureLayout, ca_key: ec.EllipticCurvePrivateKey,
                       ca_cert: x509.Certificate) -> None:
     """Each principal's key, certificate, CA copy and config snippet; the sites also get the
-    campaign's data-plane key (one key for all: each site authenticates what it sends and
-    checks what it receives with it)."""
+    key of each link they send or receive (links.authenticity): a site that is neither a
+    link's sender nor its receiver never holds its key, so it cannot forge its samples."""
     ca_pem = ca_cert.public_bytes(serialization.Encoding.PEM)
-    udp_key = secrets.token_bytes(32).hex().encode() + b"\n"
+    link_keys = {sig: secrets.token_bytes(32).hex().encode() + b"\n" for sig in LINK_ROUTES}
     for p in layout.principals.values():
         key = ec.generate_private_key(ec.SECP256R1())
         cert = _leaf_certificate(ca_cert, ca_key, key, p.name, ExtendedKeyUsageOID.CLIENT_AUTH,
@@ -290,8 +248,14 @@ def _write_principals(layout: SecureLayout, ca_key: ec.EllipticCurvePrivateKey,
         _write_secret(p.key_file, _key_pem(key))
         _write_public(p.cert_file, cert.public_bytes(serialization.Encoding.PEM))
         _write_public(p.ca_file, ca_pem)
-        if p.udp_key_file is not None:
-            _write_secret(p.udp_key_file, udp_key)
+        if p.link_key_files:
+            folder = next(iter(p.link_key_files.values())).parent
+            folder.mkdir(mode=0o700, exist_ok=True)
+            folder.chmod(0o700)
+        for sig, path in p.link_key_files.items():
+            _write_secret(path, link_keys[sig])
+        if p.console_token_file is not None:
+            _write_secret(p.console_token_file, secrets.token_hex(32).encode() + b"\n")
         _write_public(p.config_file, _snippet(layout, p).encode())
 
 
@@ -365,23 +329,6 @@ def _is_ip(text: str) -> bool:
 
 def _url_host(host: str) -> str:
     return f"[{host}]" if ":" in host else host
-
-
-def _broker_owner() -> tuple[int, int] | None:
-    """(uid, gid) that the broker's files must belong to, or None to keep them ours.
-
-    Started as root, mosquitto drops to the user `mosquitto` before it reads its key and ACL
-    (2.0.11 exits when it cannot open them). So when root runs this, broker/ is handed to that
-    user, and its secrets stay 0600. Run as anyone else, mosquitto
-    runs as that same user and nothing needs handing over.
-    """
-    if os.geteuid() != 0:
-        return None
-    try:
-        entry = pwd.getpwnam(BROKER_USER)
-    except KeyError:
-        return None
-    return entry.pw_uid, entry.pw_gid
 
 
 def _check_reachable(root: Path, owner: tuple[int, int]) -> None:
@@ -508,8 +455,10 @@ def _snippet(layout: SecureLayout, p: PrincipalFiles) -> str:
         "cert_file": str(p.cert_file),
         "key_file": str(p.key_file),
     }
-    if p.udp_key_file is not None:
-        rt["udp_key_file"] = str(p.udp_key_file)
+    if p.link_key_files:
+        rt["link_keys"] = {sig: str(path) for sig, path in p.link_key_files.items()}
+    if p.console_token_file is not None:
+        rt["console_token_file"] = str(p.console_token_file)
     table = {"realtime": rt}
     head = (f"# Broker access of '{p.name}', written by `idhil secure init`: merge into its\n"
             "# campaign config. Paths are absolute; edit them if you move this folder.\n")
