@@ -109,7 +109,7 @@ def alone(spec_path: Path) -> list[list[Any]]:
     for case in spec.cases:
         camp = Campaign.in_memory(config_mod.parse(tomllib.loads(config_mod.dumps(case.cfg))))
         camp.run(spec.iterations)
-        out.append([[s["E"], s["reference_rms"]] for s in camp.summaries])
+        out.append([[s.E, s.reference_rms] for s in camp.summaries])
     return out
 
 

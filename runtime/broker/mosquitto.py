@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from idhil.bridges.errors import UserError
+
 if TYPE_CHECKING:
     from idhil.runtime.broker.credentials import Credentials
 
@@ -27,8 +29,9 @@ if TYPE_CHECKING:
 BROKER_USER = "mosquitto"  # whom mosquitto drops to when started as root (its `user` default)
 
 
-class BrokerError(RuntimeError):
-    pass
+
+class BrokerError(UserError, RuntimeError):
+    """The broker could not be started or reached; the message says why."""
 
 
 def mosquitto_binary() -> str:

@@ -24,10 +24,10 @@ from typing import Any
 
 import numpy as np
 
-SEAL_KEYS = ("manifest", "sha256")
+from idhil.bridges.errors import UserError
 
 
-class IntegrityError(ValueError):
+class IntegrityError(UserError, ValueError):
     """A campaign file that does not match its seal; the message names the file."""
 
 

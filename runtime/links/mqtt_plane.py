@@ -19,20 +19,23 @@ import aiomqtt
 
 from idhil.runtime.broker import topics
 from idhil.runtime.links.authenticity import LinkKeys
-from idhil.runtime.links.data_plane import Deliver, Inbox
+from idhil.runtime.links.data_plane import PlaneBase
 
 
-class MqttPlane:
+class MqttPlane(PlaneBase):
+    """Samples on the site's broker session (`client()`: the session's client, None while
+    there is no connection); nothing to open or close of its own."""
+
     def __init__(
         self, campaign: str, inbound: Sequence[str],
         client: Callable[[], aiomqtt.Client | None], keys: LinkKeys | None = None,
     ) -> None:
+        super().__init__()
         self._campaign = campaign
         self._inbound = {topics.data(campaign, s): s for s in inbound}
         self.keys = keys or LinkKeys()
-        self.refused = 0  # samples whose tag did not check
+        self._refused = 0  # samples whose tag did not check
         self._client = client
-        self._inbox = Inbox()
         self._tasks: set[asyncio.Task] = set()
         self.unsent = 0  # samples sent while the broker was away
 
@@ -49,16 +52,14 @@ class MqttPlane:
         if signal is not None:
             body = self.keys.open(signal, payload)
             if body is None:
-                self.refused += 1
+                self._refused += 1
             else:
                 self._inbox.deliver(body, arrival_ns)
         return True
 
-    def attach(self, deliver: Deliver) -> None:
-        self._inbox.attach(deliver)
-
-    def detach(self) -> None:
-        self._inbox.detach()
+    @property
+    def refused(self) -> int:
+        return self._refused
 
     def send(self, signal: str, payload: bytes) -> None:
         client = self._client()
@@ -77,7 +78,3 @@ class MqttPlane:
     async def drain(self, timeout_s: float) -> None:
         if self._tasks:
             await asyncio.wait(set(self._tasks), timeout=timeout_s)
-
-    @property
-    def unattached(self) -> int:
-        return self._inbox.unattached

@@ -21,7 +21,7 @@ import time
 from collections.abc import Sequence
 
 from idhil.runtime.links.authenticity import TAG_BYTES, LinkKeys, read_key, tag
-from idhil.runtime.links.data_plane import Deliver, Inbox
+from idhil.runtime.links.data_plane import PlaneBase
 
 __all__ = ["TAG_BYTES", "UdpPlane", "read_key", "tag"]
 
@@ -35,17 +35,19 @@ class _Endpoint(asyncio.DatagramProtocol):
         self.plane.received(data, time.time_ns(), self.signal)
 
 
-class UdpPlane:
-    """Receive endpoints for a site's inputs and one send socket for its outputs."""
+class UdpPlane(PlaneBase):
+    """Receive endpoints for a site's inputs (`inbound`, the signals it receives) and one
+    send socket for its outputs."""
 
     def __init__(self, ports: dict[str, int], hosts: dict[str, str] | None = None,
-                 key: bytes | LinkKeys | None = None) -> None:
+                 key: bytes | LinkKeys | None = None, inbound: Sequence[str] = ()) -> None:
+        super().__init__()
         self.ports = dict(ports)
         self.hosts = dict(hosts or {})
         # One bytes key: the campaign's key for every link (an older `secure init`).
         self.keys = key if isinstance(key, LinkKeys) else LinkKeys(fallback=key)
-        self.refused = 0  # datagrams whose tag did not check
-        self._inbox = Inbox()
+        self.inbound = tuple(inbound)
+        self._refused = 0  # datagrams whose tag did not check
         self._transports: list[asyncio.DatagramTransport] = []
         self._sender: asyncio.DatagramTransport | None = None
 
@@ -54,10 +56,11 @@ class UdpPlane:
             raise KeyError(f"realtime.udp_ports has no port for signal {signal}")
         return self.hosts.get(signal, "127.0.0.1"), self.ports[signal]
 
-    async def open(self, inbound: Sequence[str]) -> None:
+    async def open(self) -> None:
         """Bind a port for each inbound signal and the socket samples are sent from (on the
         first inbound signal's host: this site's own address)."""
         loop = asyncio.get_running_loop()
+        inbound = self.inbound
         for sig in inbound:
             t, _ = await loop.create_datagram_endpoint(
                 lambda sig=sig: _Endpoint(self, sig), local_addr=self.address(sig)
@@ -72,29 +75,24 @@ class UdpPlane:
         """A datagram on `signal`'s port: delivered if it is that link's sender's."""
         body = self.keys.open(signal, data)
         if body is None:
-            self.refused += 1
+            self._refused += 1
             return
         self._inbox.deliver(body, arrival_ns)
 
-    def attach(self, deliver: Deliver) -> None:
-        self._inbox.attach(deliver)
-
-    def detach(self) -> None:
-        self._inbox.detach()
+    @property
+    def refused(self) -> int:
+        return self._refused
 
     def send(self, signal: str, payload: bytes) -> None:
         if self._sender is not None:
             self._sender.sendto(self.keys.seal(signal, payload), self.address(signal))
 
-    async def drain(self, timeout_s: float) -> None:
-        return None  # sendto hands the datagram to the kernel at once
+    # drain: PlaneBase's (sendto hands the datagram to the kernel at once)
 
-    @property
-    def unattached(self) -> int:
-        return self._inbox.unattached
-
-    def close(self) -> None:
+    async def close(self) -> None:
         for t in self._transports:
             t.close()
+        self._transports.clear()
         if self._sender is not None:
             self._sender.close()
+            self._sender = None

@@ -58,6 +58,7 @@ from idhil.runtime.broker import topics
 from idhil.runtime.broker.client import diagnose, make_client
 from idhil.runtime.broker.credentials import Credentials
 from idhil.runtime.campaign.campaign import Campaign, CampaignError, Progress, write_json
+from idhil.runtime.campaign.summary import IterationSummary
 from idhil.runtime.clocks import clock_sync
 from idhil.runtime.config.names import SITES
 from idhil.runtime.config.schema import Config, RealtimeConfig, dumps
@@ -383,7 +384,7 @@ class Coordinator:
 
     # -- one iteration ---------------------------------------------------------------------
 
-    async def iterate(self, m: int) -> dict[str, Any]:
+    async def iterate(self, m: int) -> IterationSummary:
         camp, cfg = self.camp, self.camp.cfg
         # What the last run left to write (its records, the verdict appended to the sites'
         # MCAP files: a copy of each, seconds of CPU for a long run) is done before this run
@@ -573,7 +574,7 @@ class Coordinator:
 
 async def run_realtime(camp: Campaign, broker: str | None, auto: bool, iterations: int,
                        progress: Callable[[Progress], None] | None,
-                       config_path: Path | None = None, live_port: int | None = None,
+                       live_port: int | None = None,
                        console: ConsoleAddress | None = None) -> None:
     """Run a real-time campaign; without a broker, start a private one, authenticated with
     credentials made for the campaign (broker.credentials, in <campaign>/.broker), and the

@@ -53,6 +53,7 @@ from idhil.runtime.config.names import SITES
 from idhil.runtime.config.schema import Config
 from idhil.runtime.config.toml import ConfigError
 from idhil.runtime.links.authenticity import LinkKeys
+from idhil.runtime.links.data_plane import DataPlane
 from idhil.runtime.links.envelope import DropCounter
 from idhil.runtime.links.mqtt_plane import MqttPlane
 from idhil.runtime.links.netem import RELEASE_ALLOWANCE_NS
@@ -111,9 +112,9 @@ class SiteProcess:
         self._tasks: set[asyncio.Task] = set()
         self.links = build(cfg).links
         self.inbound = [ln.name for ln in self.links if ln.receiver == site_name]
-        self.plane: MqttPlane | UdpPlane = self._make_plane()
+        self.plane: DataPlane = self._make_plane()
 
-    def _make_plane(self) -> MqttPlane | UdpPlane:
+    def _make_plane(self) -> DataPlane:
         rt = self.cfg.realtime
         keys = LinkKeys.from_files(rt.link_keys, rt.udp_key_file)  # links.authenticity
         own = [ln.name for ln in self.links if self.name in (ln.sender, ln.receiver)]
@@ -122,7 +123,7 @@ class SiteProcess:
             raise ConfigError(f"realtime.link_keys: {self.name} sends or receives "
                               f"{', '.join(missing)} but holds no key for it")
         if rt.data_plane == "udp":
-            return UdpPlane(dict(rt.udp_ports), dict(rt.udp_hosts), keys)
+            return UdpPlane(dict(rt.udp_ports), dict(rt.udp_hosts), keys, self.inbound)
         return MqttPlane(self.campaign, self.inbound, lambda: self.client, keys)
 
     # -- the process -----------------------------------------------------------------------
@@ -134,8 +135,7 @@ class SiteProcess:
                 loop.add_signal_handler(sig, self.stop.set)
         code = 0
         try:
-            if isinstance(self.plane, UdpPlane):
-                await self.plane.open(self.inbound)
+            await self.plane.open()
             await self._serve()
         except Exception as exc:  # whatever it was, the device must end safe: see _wind_down
             log.exception("site %s failed", self.name)
@@ -169,8 +169,7 @@ class SiteProcess:
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(asyncio.shield(self.run_task), 15.0)
         await self.status("gone")
-        if isinstance(self.plane, UdpPlane):
-            self.plane.close()
+        await self.plane.close()
 
     @property
     def latched(self) -> messages.Estop | None:
@@ -208,9 +207,8 @@ class SiteProcess:
             for t in (topics.control(self.campaign), topics.package(self.campaign, self.name),
                       topics.estop(self.campaign), topics.clear(self.campaign)):
                 await client.subscribe(t, qos=1)
-            if isinstance(self.plane, MqttPlane):
-                for t in self.plane.subscriptions():
-                    await client.subscribe(t, qos=0)
+            for t in self.plane.subscriptions():
+                await client.subscribe(t, qos=0)
             busy = self.run_task is not None and not self.run_task.done()
             await self.status("running" if busy else self._idle_state())
             reader = asyncio.create_task(self._read(client))
@@ -233,8 +231,7 @@ class SiteProcess:
         async for message in client.messages:
             arrival = time.time_ns()
             payload = message.payload if isinstance(message.payload, bytes) else b""
-            if isinstance(self.plane, MqttPlane) and self.plane.dispatch(message.topic, payload,
-                                                                          arrival):
+            if self.plane.dispatch(message.topic, payload, arrival):
                 continue
             try:
                 await self._on_message(message.topic, payload, arrival)

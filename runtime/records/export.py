@@ -44,6 +44,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from idhil.bridges.errors import UserError
 from idhil.runtime.records.run_record import RunArchive, time_base
 from idhil.runtime.records.units import COUPLING_FIELDS
 
@@ -56,7 +57,7 @@ _AXIS_TEXT = {
 }
 
 
-class ExportError(ValueError):
+class ExportError(UserError, ValueError):
     """An export that cannot be made (unknown format, a writer's library not installed)."""
 
 

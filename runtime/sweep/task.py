@@ -27,6 +27,7 @@ from idhil.runtime.config.schema import Config
 
 if TYPE_CHECKING:  # the campaign stack loads on the workers, not in the sweep's client
     from idhil.runtime.campaign.campaign import Campaign
+    from idhil.runtime.campaign.summary import IterationSummary
 
 CASE_FILE = "case.json"
 
@@ -133,11 +134,12 @@ def completed(root: Path) -> dict[str, Any] | None:
     return data if isinstance(data, dict) and data.get("status") == "ok" else None
 
 
-def _row_keys(s: dict[str, Any]) -> dict[str, Any]:
+def _row_keys(s: IterationSummary) -> dict[str, Any]:
     """What the table holds of an iteration's summary."""
     keys = ("index", "aborted", "reason", "E", "E_ratio", "E_ratio_internet", "floor_ratio",
             "reference_rms", "wall_s", "simulated_s")
-    return {k: s.get(k) for k in keys}
+    d = s.to_dict()
+    return {k: d.get(k) for k in keys}
 
 
 def one_line(exc: BaseException) -> str:

@@ -39,8 +39,11 @@ def test_baseline_campaign_reports_the_json_contract(tmp_path):
     result = json.loads(out.stdout)
     assert set(result) >= {"iterations", "reduction", "wall_s", "simulated_s", "realtime_factor"}
     (it,) = result["iterations"]
+    assert set(it) == {"index", "E", "E_ratio", "E_ratio_internet", "floor_ratio", "signals",
+                       "reference_rms", "aborted"}
     assert it["index"] == 0 and it["aborted"] is False
     assert it["E_ratio"] == pytest.approx(1.0)
+    assert it["E_ratio_internet"] == pytest.approx(1.0) and it["floor_ratio"] is None
     assert set(it["signals"]) == {"P_batt_des", "P_eng_dmd", "P_gen", "P_batt"}
     assert all(set(v) == {"norm", "rms"} for v in it["signals"].values())
     assert it["reference_rms"]["P_batt"] > 0
@@ -156,6 +159,72 @@ def test_a_site_whose_live_view_port_is_taken_exits_2_with_one_line(tmp_path, ca
     err = capsys.readouterr().err.strip()
     assert code == 2 and err.count("\n") == 0, err
     assert f"live view on 127.0.0.1:{port}" in err and "in use" in err
+
+
+def test_a_usage_error_carries_one_prefix_naming_the_subcommand(capsys):
+    code = cli.main(["campaign", "--law", "magic"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert err.startswith("idhil campaign: error: argument --law: invalid choice: 'magic'"), err
+    assert err.count("idhil") == 1, err
+
+
+def test_an_error_after_parsing_says_idhil_once(tmp_path, capsys):
+    code = cli.main(["report", str(tmp_path / "nothing")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.startswith("idhil: error: ") and err.count("idhil") == 1, err
+
+
+def test_every_option_of_every_subcommand_has_a_help_text():
+    import argparse
+
+    def bare(parser: argparse.ArgumentParser, name: str) -> list[str]:
+        out = []
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for sub, p in action.choices.items():
+                    out += bare(p, f"{name} {sub}")
+            elif not action.help:
+                out.append(f"{name} {'/'.join(action.option_strings) or action.dest}")
+        return out
+
+    assert bare(cli.build_parser(), "idhil") == []
+
+
+def test_a_refused_connection_is_one_line_not_a_traceback(capsys):
+    # An OSError without a file name (here: nothing listens on port 1) is bad input too.
+    code = cli.main(["estop", "--broker", "mqtt://127.0.0.1:1"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.count("\n") == 0 and err.startswith("idhil: error: "), err
+
+
+def test_the_cli_logs_for_idhil_and_leaves_third_party_info_unprinted(monkeypatch, capsys):
+    import argparse
+    import logging
+
+    # As in a fresh process: no handler on the root logger (pytest installs its own).
+    monkeypatch.setattr(logging.root, "handlers", [])
+    monkeypatch.setattr(logging.root, "level", logging.WARNING)
+    idhil_logger = logging.getLogger("idhil")
+    monkeypatch.setattr(idhil_logger, "handlers", [])
+    handler = cli.configure_logging(argparse.Namespace(command="run"))  # unattended: INFO
+    try:
+        logging.getLogger("numexpr.utils").info("NumExpr defaulting to 2 threads.")
+        logging.getLogger("idhil.runtime.realtime.site_process").info("site ready")
+    finally:
+        idhil_logger.removeHandler(handler)
+    err = capsys.readouterr().err
+    assert "NumExpr" not in err
+    assert "INFO idhil.runtime.realtime.site_process: site ready" in err
+
+
+def test_a_command_leaves_no_log_handler_behind_when_it_is_done(tmp_path, capsys):
+    import logging
+
+    before = list(logging.getLogger("idhil").handlers)
+    for _ in range(2):
+        assert cli.main(["report", str(tmp_path / "nothing")]) == 2
+    assert logging.getLogger("idhil").handlers == before
 
 
 def test_a_console_whose_port_is_taken_exits_2_with_one_line(tmp_path, capsys):

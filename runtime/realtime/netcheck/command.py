@@ -35,7 +35,7 @@ import numpy as np
 from idhil.runtime.broker.client import broker_address, make_client
 from idhil.runtime.broker.mosquitto import BrokerError
 from idhil.runtime.config import schema as config_mod
-from idhil.runtime.config.names import LINK_ROUTES
+from idhil.runtime.config.names import LINK_ROUTES, DataPlaneKind
 from idhil.runtime.config.schema import Config
 from idhil.runtime.config.toml import ConfigError
 from idhil.runtime.links.data_plane import DataPlane
@@ -146,13 +146,10 @@ def netcheck(args: argparse.Namespace) -> int:
     ends = resolve_ends(args.link, args.site)
     check_options(args, ends)
     say = _stderr
-    try:
-        if ends.probing:
-            return _probe(args, cfg, ends, say)
-        return _measure(args, cfg, ends, say)
-    except NetcheckError as exc:
-        print(f"idhil: error: {exc}", file=sys.stderr)
-        return 2
+    # A NetcheckError is a UserError: the command line prints it as one line, exit 2.
+    if ends.probing:
+        return _probe(args, cfg, ends, say)
+    return _measure(args, cfg, ends, say)
 
 
 def _stderr(line: str) -> None:
@@ -261,8 +258,8 @@ def _over_plane(args: argparse.Namespace, cfg: Config, ends: Ends,
                 body: Callable[[DataPlane], Awaitable[T]]) -> tuple[str, T]:
     """Run `body` on this end's data plane: (a description of the path, its result)."""
     rt = cfg.realtime
-    if rt.data_plane == "udp":
-        plane = UdpPlane(dict(rt.udp_ports), dict(rt.udp_hosts))
+    if rt.data_plane == DataPlaneKind.UDP:
+        plane = UdpPlane(dict(rt.udp_ports), dict(rt.udp_hosts), inbound=[ends.inbound])
         a, b = (plane.address(s) for s in (ends.link, ends.back))
         where = f"UDP {a[0]}:{a[1]} (back {b[0]}:{b[1]})"
         return where, asyncio.run(_udp(plane, ends.inbound, body))
@@ -277,7 +274,7 @@ def _over_plane(args: argparse.Namespace, cfg: Config, ends: Ends,
 
 async def _udp(plane: UdpPlane, inbound: str, body: Callable[[DataPlane], Awaitable[T]]) -> T:
     try:
-        await plane.open([inbound])
+        await plane.open()
     except OSError as exc:
         host, port = plane.address(inbound)
         raise NetcheckError(f"cannot bind UDP {host}:{port} for {inbound} "
@@ -285,7 +282,7 @@ async def _udp(plane: UdpPlane, inbound: str, body: Callable[[DataPlane], Awaita
     try:
         return await body(plane)
     finally:
-        plane.close()
+        await plane.close()
 
 
 async def _mqtt(broker: str, client_id: str, cfg: Config, ends: Ends,
@@ -309,7 +306,7 @@ async def _mqtt(broker: str, client_id: str, cfg: Config, ends: Ends,
         raise BrokerError(f"broker {broker}: {exc}") from None
 
 
-async def _read(client: aiomqtt.Client, plane: MqttPlane) -> None:
+async def _read(client: aiomqtt.Client, plane: DataPlane) -> None:
     async for message in client.messages:
         arrival = time.time_ns()
         payload = message.payload if isinstance(message.payload, bytes) else b""

@@ -65,7 +65,7 @@ def test_each_campaign_of_a_sweep_equals_its_campaign_toml_run_alone(swept, tmp_
         swept_summaries = json.loads((folder / "case.json").read_text())["summaries"]
         assert len(swept_summaries) == len(camp.summaries) == spec.iterations + 1
         for a, b in zip(swept_summaries, camp.summaries):
-            assert {k: a[k] for k in FIGURES} == {k: b[k] for k in FIGURES}
+            assert {k: a[k] for k in FIGURES} == {k: b.to_dict()[k] for k in FIGURES}
         last = f"iter-{spec.iterations:03d}/coupling.npz"
         mine, theirs = load_npz(folder / last)[0], load_npz(tmp_path / folder.name / last)[0]
         for sig in mine:
@@ -176,6 +176,6 @@ def test_a_sweep_resumes_after_its_client_and_a_worker_are_killed(tmp_path):
         cfg = config_mod.parse(tomllib.loads(config_mod.dumps(case.cfg)))
         camp = Campaign.in_memory(cfg)
         camp.run(spec.iterations)
-        assert [s["E"] for s in c["iterations"]] == [s["E"] for s in camp.summaries]
+        assert [s["E"] for s in c["iterations"]] == [s.E for s in camp.summaries]
         assert [s["reference_rms"] for s in c["iterations"]] == \
-            [s["reference_rms"] for s in camp.summaries]
+            [s.reference_rms for s in camp.summaries]

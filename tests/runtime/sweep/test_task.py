@@ -27,9 +27,9 @@ def test_a_case_interrupted_mid_way_resumes_from_its_state_with_the_same_figures
     assert out["status"] == "ok" and out["worker"] == ""
     alone = Campaign.in_memory(config_mod.parse(tomllib.loads(config_mod.dumps(task.cfg))))
     alone.run(2)
-    assert [s["E"] for s in out["summaries"]] == [s["E"] for s in alone.summaries]
+    assert [s["E"] for s in out["summaries"]] == [s.E for s in alone.summaries]
     assert [s["reference_rms"] for s in out["summaries"]] == \
-        [s["reference_rms"] for s in alone.summaries]
+        [s.reference_rms for s in alone.summaries]
     assert completed(tmp_path / "case-000")["summaries"] == out["summaries"]
     assert run_case(task) == json.loads((tmp_path / "case-000" / "case.json").read_text())
 
