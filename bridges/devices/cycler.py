@@ -8,7 +8,9 @@ nothing is sent. A readback voltage outside [v_min, v_max] is a ProtectionTrip.
 
 Faults: any error in an exchange (timeout, garbled or truncated reply, refusal, a dropped
 link, a protection trip) latches a fault: the driver goes to its safe state (set point
-zero, output off, confirmed by readback where the device still answers), then re-raises
+zero, output off, confirmed by readback where the device still answers: the output reads
+off and |I| lies within the current reading's accuracy band, `current_accuracy_fs` of full
+scale, since a reading at 0 A still carries its noise), then re-raises
 the error. Until `reset_fault()` every call raises DriverFaulted. Current is positive on
 discharge.
 
@@ -39,6 +41,10 @@ from idhil.bridges.devices.safe_state import SafeReport
 from idhil.bridges.errors import BridgeError, DeviceRefused, DriverFaulted, ProtectionTrip
 from idhil.bridges.url import parse_url
 
+# A cycler acquires voltage and current once per period (10 ms); a reading taken right as
+# the output opens may be the acquisition before it, so a second look waits two periods.
+ACQUISITION_WAIT_S = 0.02
+
 
 @dataclass(frozen=True, slots=True)
 class CyclerLimits:
@@ -65,6 +71,14 @@ class CyclerConfig:
     backoff: Backoff = field(default_factory=Backoff)
     safe_on_fault: bool = True
     watchdog_s: float | None = None  # armed when taking remote control; None: as it is
+    # [-] accuracy of a current reading as a share of full scale (the larger of |i_min|,
+    # |i_max|): cyclers state +-0.05-0.1 % FS; a reading within it counts as 0 A.
+    current_accuracy_fs: float = 0.001
+
+    @property
+    def zero_band_a(self) -> float:
+        """|I| within this reads as 0 A (A): the accuracy band at full scale."""
+        return self.current_accuracy_fs * max(abs(self.limits.i_min), abs(self.limits.i_max))
 
 
 @dataclass(frozen=True, slots=True)
@@ -233,13 +247,18 @@ class Cycler:
                 report.errors.append(str(exc) or f"{self.where}: safe state timed out")
                 continue
             report.steps.append("set point 0 A, output off")
-            report.confirmed = not m.output_on and abs(m.current_a) < 1e-3
+            band = self.config.zero_band_a
+            report.confirmed = not m.output_on and abs(m.current_a) <= band
             if report.confirmed:
                 if report.errors:  # the retry succeeded; keep what went wrong first as a note
                     report.steps.insert(0, f"retried after: {report.errors[0]}")
                     report.errors.clear()
                 break
-            report.errors.append(f"{self.where}: device still reports output on "
-                                 f"or current {m.current_a:.3f} A (attempt {attempt + 1})")
+            state = "output on" if m.output_on else "output off"
+            report.errors.append(f"{self.where}: device reports {state}, current "
+                                 f"{m.current_a:.3f} A (0 A within +-{band:.3g} A; attempt "
+                                 f"{attempt + 1})")
+            if not m.output_on:  # the reading may predate the opening: a new acquisition
+                await asyncio.sleep(ACQUISITION_WAIT_S)
         self.last_safe = report
         return report

@@ -4,6 +4,7 @@ safe state, and a set point log with nothing outside the limits."""
 
 from __future__ import annotations
 
+import asyncio
 import math
 import time
 
@@ -301,3 +302,37 @@ def test_a_refused_supervisory_query_is_explained_by_the_instruments_own_error(r
             await client.close()
 
     run(main())
+
+
+@pytest.mark.parametrize(("noise_a", "confirmed"), [(0.05, True), (0.6, False)])
+def test_the_safe_state_is_confirmed_within_the_current_readings_accuracy(run, noise_a,
+                                                                          confirmed):
+    """Output off reads 0 A with the sensor's noise on it: within +-0.1 % of full scale
+    (0.2 A at 200 A) it is confirmed, every time; a reading beyond that band is a genuine
+    'NOT confirmed' and the report says what it read against which band."""
+    from dataclasses import replace
+
+    from idhil.sim.rig import RigParams
+
+    rig = RigParams(cell_current_noise_a=noise_a)
+    opts = replace(FAST, cycler=CyclerDeviceConfig(rig=rig, seed=3))
+
+    async def main():
+        async with await start_standin("cycler", ["tcp://127.0.0.1:0"], opts) as s:
+            cy = await powered(CyclerConfig(driver_url(s), timeout_s=0.5))
+            reports = []
+            for _ in range(12):
+                await cy.set_current(5.0)
+                await asyncio.sleep(0.011)  # a new acquisition each time
+                reports.append(await cy.safe_state())
+                await cy.output(True)
+            await cy.close()
+            return reports
+
+    reports = run(main())
+    assert CyclerConfig("tcp://x:1").zero_band_a == pytest.approx(0.2)
+    if confirmed:
+        assert all(r.confirmed and r.ok for r in reports), [str(r) for r in reports]
+    else:
+        bad = [r for r in reports if not r.confirmed]
+        assert bad and all("within +-0.2 A" in e for r in bad for e in r.errors)
