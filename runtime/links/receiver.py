@@ -11,7 +11,9 @@ reordered. What cannot be true (DESIGN.md, safety invariants):
 - a value outside its signal's declared physical range (non-finite ones never decode).
 
 A refused sample changes nothing the receiver holds; the reason goes back to the caller,
-which counts it. At step k the receiver reads the held values and their age k - step tag
+which counts it. A sample whose sequence number arrived before is a replay (or a network
+duplicate): it is discarded and counted as "duplicate", and kept out of the arrival log, so
+that a replay seconds later does not show as a delay of seconds in the link's statistics. At step k the receiver reads the held values and their age k - step tag
 (k + 1 before the first sample: a link that delivers nothing grows stale like one that
 stopped). Every arrival is logged (step tag, one-way delay corrected by the estimated clock
 offset between the sites, taken or not) for the record and `links.stats`.
@@ -29,6 +31,7 @@ from idhil.runtime.links.stats import ArrivalLog
 
 ACCEPTED = ""
 REORDERED = "reordered"
+DUPLICATE = "duplicate"
 
 
 @dataclass(frozen=True)
@@ -58,6 +61,7 @@ class Receiver:
     _steps: list[int] = field(default_factory=list)
     _delays: list[float] = field(default_factory=list)
     _taken: list[bool] = field(default_factory=list)
+    _seen: set[int] = field(default_factory=set)  # sequence numbers that arrived
 
     def __post_init__(self) -> None:
         if not self.values:
@@ -66,10 +70,14 @@ class Receiver:
 
     def offer(self, env: Envelope, arrival_ns: int) -> str:
         """Take a sample if it is plausible and newer than the one held. Returns "" (taken),
-        "reordered" (older than the one held, discarded) or the reason it was refused."""
+        "reordered" (older than the one held, discarded), "duplicate" (its sequence number
+        came before: a replay) or the reason it was refused."""
         why = self.refusal(env)
         if why:
             return why
+        if env.seq in self._seen:
+            return DUPLICATE
+        self._seen.add(env.seq)
         self._steps.append(env.step)
         self._delays.append((arrival_ns - self.clock_offset_ns - env.origin_ns) / 1e6)
         if env.seq <= self.seq:

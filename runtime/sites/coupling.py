@@ -37,7 +37,7 @@ from idhil.runtime.links.envelope import (
 )
 from idhil.runtime.links.netem import Netem
 from idhil.runtime.links.predictor import HOLD, Predictor
-from idhil.runtime.links.receiver import ACCEPTED, REORDERED, AcceptRules, Receiver
+from idhil.runtime.links.receiver import ACCEPTED, DUPLICATE, REORDERED, AcceptRules, Receiver
 from idhil.runtime.links.scheduler import Scheduler
 from idhil.runtime.links.spec import LinkSpec
 from idhil.runtime.links.stats import ArrivalLog
@@ -160,6 +160,11 @@ class SiteCoupling:
             receiver.clock_offset_ns = self._offsets.get(ln.receiver, 0) - self._offsets.get(
                 ln.sender, 0)
 
+    @property
+    def offsets_ns(self) -> dict[str, int]:
+        """The clock offsets in force (site -> ns)."""
+        return dict(self._offsets)
+
     def receive(self, payload: bytes, arrival_ns: int) -> None:
         """A sample from the data plane: decode, check it belongs to this run, offer it to its
         receiver. Whatever is wrong with it is counted, never raised."""
@@ -193,7 +198,9 @@ class SiteCoupling:
             return
         rx = self.receivers[ln.name]
         verdict = rx.offer(env, arrival_ns)
-        if verdict not in (ACCEPTED, REORDERED):
+        if verdict == DUPLICATE:  # a replay, or the network's duplicate: not a refusal
+            self.drops.drop(verdict)
+        elif verdict not in (ACCEPTED, REORDERED):
             self.drops.drop(verdict)
             self._rejected[ln.name] += 1
         if self.on_sample is not None:

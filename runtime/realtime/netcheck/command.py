@@ -98,17 +98,27 @@ def resolve_ends(link: str, site: str) -> Ends:
     return Ends(link, back, sender, receiver, site, len(values))
 
 
+# The longest a probe or a wait may last: a day (beyond is a typo: 1e12 s never ends).
+MAX_DURATION_S = 86_400.0
+
+
+def _duration_ok(s: float) -> bool:
+    return 0.0 < s <= MAX_DURATION_S
+
+
 def check_options(args: argparse.Namespace, ends: Ends) -> None:
     """Each end takes only its own options: a probing option at the measuring end (or --out
     at the probing one) would silently do nothing."""
-    if not (args.wait > 0 and math.isfinite(args.wait)):
-        raise ConfigError(f"--wait: must be a positive number of seconds, got {args.wait:g}")
+    if not _duration_ok(args.wait):
+        raise ConfigError(f"--wait: must be a positive number of seconds up to "
+                          f"{MAX_DURATION_S:g}, got {args.wait:g}")
     if ends.probing:
         if args.out is not None:
             raise ConfigError(f"--out: the {ends.receiver} end writes the trace; the "
                               f"{ends.sender} end writes nothing")
-        if args.seconds is not None and not (args.seconds > 0 and math.isfinite(args.seconds)):
-            raise ConfigError(f"--seconds: must be a positive number, got {args.seconds:g}")
+        if args.seconds is not None and not _duration_ok(args.seconds):
+            raise ConfigError(f"--seconds: must be a positive number up to "
+                              f"{MAX_DURATION_S:g}, got {args.seconds:g}")
         return
     given = [f"--{o}" for o in PROBE_OPTIONS if getattr(args, o) is not None]
     if given:

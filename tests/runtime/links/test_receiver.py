@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 
 from idhil.runtime.links.envelope import Envelope
-from idhil.runtime.links.receiver import ACCEPTED, REORDERED, AcceptRules, Receiver
+from idhil.runtime.links.receiver import ACCEPTED, DUPLICATE, REORDERED, AcceptRules, Receiver
+from idhil.runtime.links.stats import link_stats
 
 
 def env(seq: int, step: int, *values: float, origin: int = 0) -> Envelope:
@@ -72,3 +73,20 @@ def test_a_link_that_delivers_nothing_grows_stale_like_one_that_stopped():
     rx.read(5)
     rx.offer(env(5, 5), 0)
     assert not rx.stale(10) and rx.stale(11)
+
+
+def test_a_replayed_sample_is_counted_as_a_duplicate_and_kept_out_of_the_delay_figures():
+    """A captured sample sent again 1.7 s later: discarded, and the link's delay statistics
+    are those of the genuine arrivals (p99 and max of 2 ms, not 1700)."""
+    import numpy as np
+
+    rx = receiver()
+    rx.read(9)
+    for seq in range(10):
+        assert rx.offer(env(seq, seq, origin=seq * 10_000_000), seq * 10_000_000 + 2_000_000
+                        ) == ACCEPTED
+    assert rx.offer(env(3, 3, 9.0, origin=30_000_000), 1_730_000_000) == DUPLICATE
+    assert rx.values == (1.0,) and rx.step == 9  # the replay changed nothing held
+    held = np.arange(10)
+    st = link_stats(10, held, rx.arrivals(), 0.01, 5)
+    assert st.received == 10 and st.delay_max_ms == st.delay_p99_ms == 2.0
