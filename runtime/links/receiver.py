@@ -13,7 +13,11 @@ reordered. What cannot be true (DESIGN.md, safety invariants):
 A refused sample changes nothing the receiver holds; the reason goes back to the caller,
 which counts it. A sample whose sequence number arrived before is a replay (or a network
 duplicate): it is discarded and counted as "duplicate", and kept out of the arrival log, so
-that a replay seconds later does not show as a delay of seconds in the link's statistics. At step k the receiver reads the held values and their age k - step tag
+that a replay seconds later does not show as a delay of seconds in the link's statistics.
+A path measurement (`idhil netcheck`), where a duplicate is what the network did, keeps them
+(`refuse_duplicates=False`: logged and counted as reordered).
+
+At step k the receiver reads the held values and their age k - step tag
 (k + 1 before the first sample: a link that delivers nothing grows stale like one that
 stopped). Every arrival is logged (step tag, one-way delay corrected by the estimated clock
 offset between the sites, taken or not) for the record and `links.stats`.
@@ -47,6 +51,7 @@ class Receiver:
     rest: tuple[float, ...]  # what is held before the first sample arrives
     stale_steps: int = 50
     clock_offset_ns: int = 0  # receiver clock minus sender clock
+    refuse_duplicates: bool = True  # a sequence number seen before: a replay (docstring)
     rules: AcceptRules = field(default_factory=AcceptRules)
     values: tuple[float, ...] = ()
     step: int = -1  # step tag of the held sample (-1: none yet)
@@ -75,9 +80,10 @@ class Receiver:
         why = self.refusal(env)
         if why:
             return why
-        if env.seq in self._seen:
-            return DUPLICATE
-        self._seen.add(env.seq)
+        if self.refuse_duplicates:
+            if env.seq in self._seen:
+                return DUPLICATE
+            self._seen.add(env.seq)
         self._steps.append(env.step)
         self._delays.append((arrival_ns - self.clock_offset_ns - env.origin_ns) / 1e6)
         if env.seq <= self.seq:

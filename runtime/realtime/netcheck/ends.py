@@ -274,7 +274,8 @@ class MeasureEnd(_End):
     def _fresh_receiver(self) -> Receiver:
         # This end has no step of its own to hold a probe's tag against: the window is open
         # (the tag must still be >= 0 and not below its sequence number).
-        return Receiver((0.0,) * self.wire.values, rules=AcceptRules(sys.maxsize))
+        return Receiver((0.0,) * self.wire.values, rules=AcceptRules(sys.maxsize),
+                        refuse_duplicates=False)  # a duplicate is what the path did
 
     async def run(self) -> Measurement:
         self.plane.attach(self.deliver)

@@ -29,7 +29,7 @@ ARRIVALS = [(0, 40.0), (2, 30.0), (1, 55.0), (4, 41.0), (4, 50.0), (5, -0.3)]
 
 
 def received():
-    rx = Receiver((0.0,), rules=AcceptRules(sys.maxsize))
+    rx = Receiver((0.0,), rules=AcceptRules(sys.maxsize), refuse_duplicates=False)
     verdicts = []
     for k, delay in ARRIVALS:
         origin = START + k * DT + 50_000  # stamped 50 us after its deadline
@@ -78,7 +78,7 @@ def test_the_trace_loads_with_the_campaigns_loader_lost_as_nan_negative_as_zero(
 
 
 def test_a_run_where_nothing_arrived_is_all_loss_and_no_delay_figures():
-    rx = Receiver((0.0,), rules=AcceptRules(sys.maxsize))
+    rx = Receiver((0.0,), rules=AcceptRules(sys.maxsize), refuse_duplicates=False)
     m = measure(rx.arrivals(), END)
     s = m.summary()
     assert (s["received"], s["lost"], s["loss"]) == (0, 6, 1.0)
