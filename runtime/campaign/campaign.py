@@ -259,7 +259,8 @@ class Campaign:
     def verdict_rules(self) -> VerdictRules:
         cfg = self.cfg
         return VerdictRules(int(round(cfg.run.abort_stale_s / cfg.run.dt_s)),
-                            cfg.realtime.degraded_loss, cfg.ilc.learn_from_degraded)
+                            cfg.realtime.degraded_loss, cfg.ilc.learn_from_degraded,
+                            cfg.realtime.degraded_late_s)
 
     def run_lockstep(self, m: int, case: CaseStudy | None = None) -> tuple[RunRecord, float]:
         """Run m in lockstep as the campaign makes it (its feedforward, delays, sensor noise

@@ -362,6 +362,10 @@ class RealtimeConfig:
         out: folder a site process writes its MCAP files into. Default: runs.
         degraded_loss: [-] a link losing more than this share of its samples degrades the
             run. Default: our choice.
+        degraded_late_s: [s] a site that begins a step later than this (a stall, its overdue
+            steps then run back to back) degrades the run: recorded, not learned from. Safety
+            does not depend on it (the supervisor judges the readback's age). Default: ten
+            steps at 10 ms, far beyond the clock's wake-up jitter (a millisecond).
         ready_timeout_s: [s] how long the coordinator waits for every site to be ready.
             Default: our choice.
         live_ports: [port] per site, the port of its Foxglove live view (a WebSocket server
@@ -392,6 +396,7 @@ class RealtimeConfig:
     mlockall: bool = False
     out: str = "runs"
     degraded_loss: float = 0.1
+    degraded_late_s: float = 0.1
     ready_timeout_s: float = 60.0
     live_ports: dict[str, int] = field(default_factory=dict)
     live_host: str = "127.0.0.1"
@@ -457,12 +462,15 @@ class SafetyConfig:
     """Declared limits and watchdogs of the safety supervisor (runtime.rig.safety).
 
     Attributes:
-        stale_steps: [steps] a coupling input older than this: hold the last command, then
-            ramp to the safe value, then trip. Default: 0.5 s at 10 ms.
-        hold_steps: [steps] how long the last command is held. Default: our choice.
-        ramp_steps: [steps] how long the ramp to the safe value lasts. Default: our choice.
-        heartbeat_steps: [steps] steps without a device readback before a trip. Default:
-            our choice.
+        stale_s: [s] a coupling input older than this (judged on the clock, not by steps):
+            hold the last command, then ramp to the safe value, then trip. Default: 0.5 s,
+            four times the Internet path's 120 ms delay spikes.
+        hold_s: [s] how long the last command is held. Default: our choice.
+        ramp_s: [s] how long the ramp to the safe value lasts. Default: our choice.
+        heartbeat_s: [s] a device's last valid readback older than this trips (time, not a
+            count of steps: a stalled site catches up its steps at once). Default: 0.5 s,
+            twice the exchange timeout of a device that stopped answering (0.25 s), a
+            quarter of the devices' own 2-s watchdogs.
         dyno_max_speed_rad_s: [rad/s] highest dynamometer speed set point. Default: 3000
             rpm, the engine's rated speed.
         dyno_max_accel_rad_s2: [rad/s^2] rate limit of the speed set point. Default: our
@@ -485,10 +493,10 @@ class SafetyConfig:
             only be corrupt or forged. Default: our choice.
     """
 
-    stale_steps: int = 50
-    hold_steps: int = 20
-    ramp_steps: int = 50
-    heartbeat_steps: int = 30
+    stale_s: float = 0.5
+    hold_s: float = 0.2
+    ramp_s: float = 0.5
+    heartbeat_s: float = 0.5
     dyno_max_speed_rad_s: float = 3000.0 * 3.141592653589793 / 30.0
     dyno_max_accel_rad_s2: float = 300.0
     dyno_max_torque_nm: float = 880.0

@@ -40,6 +40,14 @@ if TYPE_CHECKING:  # the schema calls validate: a type-only import, no cycle at 
 RPM = math.pi / 30.0
 MAX_SEED = 2**63 - 1
 MAX_ITERATIONS = 10_000
+# The longest a safety bound may be: the devices' own communication watchdogs (2 s by default)
+# are the backstop behind the supervisor, which must act well before them.
+MAX_SAFETY_BOUND_S = 10.0
+# A learning gain at or beyond 2 makes a P law diverge at relative degree 0 (|1 - kp| >= 1);
+# far beyond is a typo (1e300 overflows the first update).
+MAX_LEARNING_GAIN = 2.0
+# A campaign name is a folder and an MQTT topic level: letters, digits, '.', '_', '-'.
+CAMPAIGN_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9._-]{0,99}")
 STREAM_SCHEMES = frozenset({"tcp"}) | SERIAL_SCHEMES
 
 
@@ -81,8 +89,9 @@ def _run(cfg: Config) -> None:
     c = cfg.campaign
     _need(0 <= c.iterations <= MAX_ITERATIONS, "campaign.iterations",
           f"must be in 0..{MAX_ITERATIONS}")
-    _need(bool(c.name) and "/" not in c.name and not c.name.startswith("."), "campaign.name",
-          "must be a plain folder name (no '/', not hidden)")
+    _need(CAMPAIGN_NAME.fullmatch(c.name) is not None, "campaign.name",
+          f"{c.name[:40]!r} must be a plain name of at most 100 letters, digits, '.', '_' or "
+          "'-', not starting with '.' or '-' (a folder and an MQTT topic level)")
 
 
 def _links(cfg: Config) -> None:
@@ -91,6 +100,10 @@ def _links(cfg: Config) -> None:
         _need(link.network in cfg.network, f"links.{name}.network",
               f"no network '{link.network}' is defined")
         _nonneg([(f"links.{name}.noise_std", link.noise_std)])
+        top = cfg.motor.peak_power_w + cfg.generator.peak_power_w
+        _need(link.noise_std <= top, f"links.{name}.noise_std",
+              f"{link.noise_std:g} W is beyond the largest power a coupling signal carries "
+              f"({top:g} W: motor and generator peaks)")
     missing = [s for s in SIGNALS if s not in cfg.links]
     _need(not missing, "links", f"missing {', '.join(missing)}")
     for name, net in cfg.network.items():
@@ -116,6 +129,13 @@ def _learning(cfg: Config) -> None:
              ("ilc.guard_internet_margin", ilc.guard_internet_margin),
              ("ilc.residual_kp", ilc.residual_kp), ("ilc.q_cutoff_hz", ilc.q_cutoff_hz),
              ("ilc.forecast_error_horizon_ms", ilc.forecast_error_horizon_ms)])
+    gains = [("ilc.kp", ilc.kp), ("ilc.kd", abs(ilc.kd)), ("ilc.residual_kp", ilc.residual_kp)]
+    for k, o in ilc.override.items():
+        gains += [(f"ilc.override.{k}.{g}", getattr(o, g)) for g in ("kp", "kd", "residual_kp")]
+    for key, gain in gains:
+        if gain is not None:
+            _need(abs(gain) < MAX_LEARNING_GAIN, key, f"{gain:g} is not a learning gain: "
+                  f"|gain| must be below {MAX_LEARNING_GAIN:g} (a P law diverges beyond)")
     _need(0 < ilc.guard_gain_factor <= 1, "ilc.guard_gain_factor", "must be in (0, 1]")
     _need(0 < ilc.sender_gain <= 1, "ilc.sender_gain", "must be in (0, 1]")
     _need(0 < ilc.first_gain <= 1, "ilc.first_gain", "must be in (0, 1]")
@@ -221,9 +241,13 @@ def _rig_physics(cfg: Config) -> None:
 def _ratings(cfg: Config) -> None:
     """Safety limits within the rated data; every window the right way round."""
     s, cell, bat, eng, dyno = cfg.safety, cfg.cell, cfg.battery, cfg.engine, cfg.engine_site
-    _need(s.stale_steps >= 1 and s.ramp_steps >= 1 and s.heartbeat_steps >= 1,
-          "safety.stale_steps", "stale_steps, ramp_steps and heartbeat_steps must be >= 1")
-    _need(s.hold_steps >= 0, "safety.hold_steps", "must be >= 0")
+    for key in ("stale_s", "ramp_s", "heartbeat_s"):
+        value = getattr(s, key)
+        _need(cfg.run.dt_s <= value <= MAX_SAFETY_BOUND_S, f"safety.{key}",
+              f"{value!r} s is outside {cfg.run.dt_s:g}-{MAX_SAFETY_BOUND_S:g} s (a step at "
+              "least, and a device must not run blind for longer)")
+    _need(0.0 <= s.hold_s <= MAX_SAFETY_BOUND_S, "safety.hold_s",
+          f"must be in 0-{MAX_SAFETY_BOUND_S:g} s")
     _need(s.max_ahead_steps >= 1, "safety.max_ahead_steps", "must be >= 1")
     _positive([("battery.cycler_i_max_a", bat.cycler_i_max_a),
                ("engine_site.dyno_rated_torque_nm", dyno.dyno_rated_torque_nm),
@@ -292,6 +316,8 @@ def _deployment(cfg: Config) -> None:
     _positive([("realtime.start_delay_s", rt.start_delay_s),
                ("realtime.ready_timeout_s", rt.ready_timeout_s)])
     _need(0.0 <= rt.degraded_loss <= 1.0, "realtime.degraded_loss", "must be in [0, 1]")
+    _need(cfg.run.dt_s <= rt.degraded_late_s <= 3600.0, "realtime.degraded_late_s",
+          f"must be in {cfg.run.dt_s:g}-3600 s")
     _need(0 <= rt.fifo_priority <= 99, "realtime.fifo_priority", "must be in 0-99")
     for key in ("password_file", "ca_file", "cert_file", "key_file", "udp_key_file"):
         path = getattr(rt, key, "")
@@ -335,6 +361,7 @@ def _increasing(key: str, xs: list[float], allow_equal: bool) -> None:
 
 
 DYNO_WATCHDOG_MIN_S = 0.5  # the driver's keep-alive runs at a quarter of it, within AK's 10 Hz
+CYCLER_WATCHDOG_MIN_S = 0.5  # five of the readiness barrier's exchanges at rest fit in it
 
 
 def _rigs(cfg: Config) -> None:
@@ -349,8 +376,9 @@ def _rigs(cfg: Config) -> None:
     if not (eng.dyno_watchdog_s == 0 or eng.dyno_watchdog_s >= DYNO_WATCHDOG_MIN_S):
         raise ConfigError(f"sites.engine.dyno_watchdog_s: must be 0 (not set) or at least "
                           f"{DYNO_WATCHDOG_MIN_S:g} s")
-    # The output is on from the moment the site readies the cycler to the run's first step.
-    start = cfg.realtime.start_delay_s
-    if not (bat.cycler_watchdog_s == 0 or bat.cycler_watchdog_s > start):
-        raise ConfigError(f"sites.battery.cycler_watchdog_s: must be 0 (not set) or longer "
-                          f"than realtime.start_delay_s ({start:g} s)")
+    # Between readying and the first step the site holds the cycler at rest with an exchange
+    # every 0.1 s (rig.adapter.HOLD_PERIOD_S), so its watchdog need not outlast the start
+    # delay, only several of those exchanges and a step's.
+    if not (bat.cycler_watchdog_s == 0 or bat.cycler_watchdog_s >= CYCLER_WATCHDOG_MIN_S):
+        raise ConfigError(f"sites.battery.cycler_watchdog_s: must be 0 (not set) or at least "
+                          f"{CYCLER_WATCHDOG_MIN_S:g} s")

@@ -7,8 +7,11 @@ on the sites, each a process (or machine) of its own stepping on the wall clock:
 2. for each iteration: wait for the operator (a prompt on the terminal) unless --auto;
    estimate each site's clock offset (NTP-style pings over the control topic; a site that
    answers none is not armed: the campaign ends, naming it); publish each
-   site's run package (its feedforward and emulated-network draws) and the arm command with
-   the agreed start instant; sites whose config differs refuse and name the keys; during
+   site's run package (its feedforward and emulated-network draws) and the arm command;
+   sites whose config differs refuse and name the keys; the others ready their devices and
+   report "armed"; once every site has (the readiness barrier, bounded by
+   realtime.ready_timeout_s), pick the start instant realtime.start_delay_s ahead and send
+   it (`start`), so no site's readying can overrun it; during
    the run, re-estimate the offsets every RESYNC_S and send them (`offsets`), so the sites'
    one-way delays follow a drifting clock, and once more after it (realtime.json records
    the drift and each link's one-way-delay error bound, clocks.clock_sync);
@@ -279,15 +282,21 @@ class Coordinator:
         armed_at = time.monotonic()
         t0 = time.perf_counter()
         history = [offsets]
+        reason = await self._barrier(m, armed_at)
+        if reason:
+            await self._abort(m, reason)
+        else:
+            await self._start(m)
         resync = asyncio.create_task(self._resync(m, history))
         try:
-            reason = await self._await_run(m, armed_at)
+            reason = await self._await_run(m, armed_at, reason)
         finally:
             resync.cancel()
         wall = time.perf_counter() - t0
         record = self._record(m, reason)
         summary = camp.finish(m, record, wall)
-        history.append(await self.offsets(patience=2))
+        if self.connected.is_set():  # a broker that did not come back: no pings either
+            history.append(await self.offsets(patience=2))
         realtime = {
             "clock_offsets": {s: e.as_dict() for s, e in offsets.items()},
             "clock_sync": clock_sync.drift_summary(history),
@@ -332,13 +341,43 @@ class Coordinator:
             pkg = run_plan.site_package(recv, send, nz)
             digests[site] = run_plan.digest(pkg)
             await self.publish(topics.package(self.name, site), pkg, qos=1)
-        start_at = time.time_ns() + int(cfg.realtime.start_delay_s * 1e9)
-        arm = run_plan.ArmCommand(self.name, m, start_at,
-                                  {s: e.offset_ns for s, e in offsets.items()}, dumps(cfg), digests)
+        arm = run_plan.ArmCommand(self.name, m, {s: e.offset_ns for s, e in offsets.items()},
+                                  dumps(cfg), digests)
         await self.publish(topics.control(self.name), arm.to_json(), qos=1)
         return schedules
 
-    async def _await_run(self, m: int, armed_at: float) -> str:
+    async def _barrier(self, m: int, armed_at: float) -> str:
+        """Wait until every site reports run m armed (its device readied); returns why the
+        run cannot start ("" once all are armed): a site's abort or e-stop, or the bound
+        realtime.ready_timeout_s passing with sites still readying (named)."""
+        bound = self.camp.cfg.realtime.ready_timeout_s
+        end = time.monotonic() + bound
+
+        def armed(s: str) -> bool:
+            st = self.status.get(s, {})
+            return st.get("state") == "armed" and st.get("iteration") == m
+
+        while not all(armed(s) for s in SITES):
+            reason = self._abort_reason(m, armed_at)
+            if reason:
+                return reason
+            if time.monotonic() > end:
+                slow = ", ".join(f"{s} {self.status.get(s, {}).get('state', 'absent')}"
+                                 for s in SITES if not armed(s))
+                return f"run {m} not started: devices not readied within {bound:g} s ({slow})"
+            self.changed.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self.changed.wait(), 0.2)
+        return ""
+
+    async def _start(self, m: int) -> None:
+        """Every site is armed: the start instant, realtime.start_delay_s from now (only the
+        start command's delivery and the sites' clock offsets must fit in it)."""
+        start_at = time.time_ns() + int(self.camp.cfg.realtime.start_delay_s * 1e9)
+        await self.publish(topics.control(self.name), json.dumps(
+            {"cmd": "start", "iteration": m, "start_at_ns": start_at}), qos=1)
+
+    async def _await_run(self, m: int, armed_at: float, reason: str = "") -> str:
         """Wait for every site's result of run m; returns why the run was aborted, or ''.
 
         Declared rule: the run is aborted on every site if a site vanishes (last will),
@@ -351,13 +390,13 @@ class Coordinator:
         hard = time.monotonic() + cfg.realtime.start_delay_s + duration + 30.0
         self.progress_line.begin(m)
         try:
-            return await self._collect(m, armed_at, hard)
+            return await self._collect(m, armed_at, hard, reason)
         finally:
             self.progress_line.end()
 
-    async def _collect(self, m: int, armed_at: float, hard: float) -> str:
-        soft: float | None = None
-        reason = ""
+    async def _collect(self, m: int, armed_at: float, hard: float, reason: str = "") -> str:
+        """`reason`: the run was aborted already (its abort sent)."""
+        soft: float | None = time.monotonic() + 15.0 if reason else None
         while True:
             self.progress_line.show()
             if all((s, m) in self.results for s in SITES):
@@ -370,6 +409,10 @@ class Coordinator:
             now = time.monotonic()
             if soft is not None and now > soft:
                 return reason
+            gone = self._broker_gone_s()
+            if reason and gone > self._broker_bound_s:
+                # Nothing more can come: record the run (aborted) rather than wait on.
+                return f"{reason}; the broker did not come back within {gone:.0f} s"
             if now > hard:
                 return reason or "timed out waiting for the sites' records"
             self.changed.clear()
@@ -403,8 +446,27 @@ class Coordinator:
         return ""
 
     async def _abort(self, m: int, reason: str) -> None:
-        await self.publish(topics.control(self.name), json.dumps(
-            {"cmd": "abort", "iteration": m, "reason": reason}), qos=1)
+        """Tell every site to abort run m. With the broker away this waits for it at most
+        realtime.ready_timeout_s: the run is recorded as aborted whether it comes back or
+        not (the sites abort by themselves once their links go stale)."""
+        try:
+            await asyncio.wait_for(self.publish(topics.control(self.name), json.dumps(
+                {"cmd": "abort", "iteration": m, "reason": reason}), qos=1), self._broker_bound_s)
+        except (TimeoutError, CampaignError) as exc:
+            log.warning("could not send the abort of run %d (%s): the broker is away",
+                        m, exc or "timed out")
+
+    @property
+    def _broker_bound_s(self) -> float:
+        """How long a run waits for a lost broker to come back, s (realtime.ready_timeout_s,
+        the bound on waiting for the sites)."""
+        return self.camp.cfg.realtime.ready_timeout_s
+
+    def _broker_gone_s(self) -> float:
+        """How long the broker connection has been down, s (0 while connected)."""
+        if self.connected.is_set() or self.connection_lost_at is None:
+            return 0.0
+        return time.monotonic() - self.connection_lost_at
 
     def _record(self, m: int, reason: str) -> RunRecord:
         """One RunRecord of run m from the sites' results, judged by the declared rules."""
@@ -417,9 +479,12 @@ class Coordinator:
         if not reason and any(r is None for r in got.values()):
             reason = "no record from " + ", ".join(s for s, r in got.items() if r is None)
         missed = {s: r.missed for s, r in got.items() if r is not None}
-        reason = verdict(rec, self.camp.verdict_rules(), reason, missed)
+        late = {s: float(r.clock.get("max_us", 0.0)) / 1e6 for s, r in got.items()
+                if r is not None}
+        reason = verdict(rec, self.camp.verdict_rules(), reason, missed, late)
         rec.aborted, rec.reason = bool(reason), reason
-        rec.meta["summary"] = {"realtime": True, "missed_steps": missed}
+        rec.meta["summary"] = {"realtime": True, "missed_steps": missed,
+                               "late_max_s": late}
         return rec
 
 

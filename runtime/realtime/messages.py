@@ -6,8 +6,10 @@ JSON object, lacks a field, has a field of the wrong type, or is too large raise
 Nothing else a peer sends can raise: a message is acted on only once it has been parsed.
 
     control  {"cmd": "ping", "id": int, "t1": int, "site"?: str}
-             {"cmd": "arm", "campaign": str, "iteration": int, "start_at_ns": int,
+             {"cmd": "arm", "campaign": str, "iteration": int,
               "offsets_ns": {site: int}, "config_toml": str, "packages": {site: str}}
+             {"cmd": "start", "iteration": int, "start_at_ns": int}  once every site is
+                                                       armed (the readiness barrier)
              {"cmd": "abort", "iteration": int, "reason"?: str}
              {"cmd": "offsets", "iteration": int, "offsets_ns": {site: int}}  re-estimated
                                                        during run `iteration` (clock drift)
@@ -20,6 +22,10 @@ Nothing else a peer sends can raise: a message is acted on only once it has been
     progress {"site": str, "iteration": int, "k": int, "steps": int, "late_steps": int,
               "missed": int, "links": {signal: {"received": int, "lost": int}}}
                                                        about once a second during a run
+
+A clock offset must be physical: at most MAX_CLOCK_OFFSET_S either way (`offsets_map`), and
+a re-estimate during a run may move it by at most MAX_OFFSET_CHANGE_S (the site checks that,
+`offsets_change`); anything beyond is refused and counted, and the offsets in force stay.
 """
 
 from __future__ import annotations
@@ -30,6 +36,12 @@ from typing import Any
 
 MAX_CONTROL_BYTES = 4 << 20  # an arm command carries the config (~10 kB); far more is not one
 MAX_SMALL_BYTES = 64 << 10
+# A lab PC further off than this has no time service at all: fix it before a run.
+MAX_CLOCK_OFFSET_S = 600.0
+# Between two estimates RESYNC_S (10 s) apart a clock drifts 1 ms at 100 ppm and the estimate
+# moves by at most about half the round trip (tens of ms over the Internet); a larger jump is
+# no clock.
+MAX_OFFSET_CHANGE_S = 0.1
 STATES = ("ready", "armed", "running", "done", "aborted", "refused", "error", "estopped",
           "gone")
 
@@ -57,6 +69,12 @@ class Abort:
 class Offsets:
     iteration: int
     offsets_ns: dict[str, int]  # each site's clock minus the coordinator's
+
+
+@dataclass(frozen=True)
+class Start:
+    iteration: int
+    start_at_ns: int  # coordinator's wall clock
 
 
 @dataclass(frozen=True)
@@ -143,7 +161,7 @@ def control(payload: bytes | str) -> tuple[str, dict[str, Any]]:
     run_plan.ArmCommand.from_message."""
     obj = json_object(payload, MAX_CONTROL_BYTES)
     cmd = field(obj, "cmd", str)
-    if cmd not in ("ping", "arm", "abort", "offsets", "shutdown"):
+    if cmd not in ("ping", "arm", "start", "abort", "offsets", "shutdown"):
         raise MessageError("cmd", f"unknown command '{cmd[:40]}'")
     return cmd, obj
 
@@ -160,7 +178,36 @@ def abort(obj: dict[str, Any]) -> Abort:
 
 
 def offsets(obj: dict[str, Any]) -> Offsets:
-    return Offsets(field(obj, "iteration", int), mapping(obj, "offsets_ns", int))
+    return Offsets(field(obj, "iteration", int), offsets_map(obj))
+
+
+def offsets_map(obj: dict[str, Any]) -> dict[str, int]:
+    """obj["offsets_ns"]: site -> clock offset (ns), each within MAX_CLOCK_OFFSET_S."""
+    d = mapping(obj, "offsets_ns", int)
+    bound = int(MAX_CLOCK_OFFSET_S * 1e9)
+    for site, v in d.items():
+        if abs(v) > bound:
+            raise MessageError("offset_range", f"'offsets_ns.{site[:40]}' is {v:.3g} ns, "
+                               f"beyond +-{MAX_CLOCK_OFFSET_S:g} s")
+    return d
+
+
+def offsets_change(held: dict[str, int], update: dict[str, int]) -> None:
+    """Raise MessageError if `update` moves an offset in force by more than
+    MAX_OFFSET_CHANGE_S (a re-estimate during a run)."""
+    bound = int(MAX_OFFSET_CHANGE_S * 1e9)
+    for site, v in update.items():
+        if site in held and abs(v - held[site]) > bound:
+            raise MessageError("offset_jump", f"'offsets_ns.{site[:40]}' moves by "
+                               f"{(v - held[site]) / 1e6:.3g} ms, beyond "
+                               f"+-{MAX_OFFSET_CHANGE_S * 1e3:g} ms")
+
+
+def start(obj: dict[str, Any]) -> Start:
+    t = field(obj, "start_at_ns", int)
+    if t <= 0:
+        raise MessageError("field", "'start_at_ns' must be a positive instant")
+    return Start(field(obj, "iteration", int), t)
 
 
 def clear(payload: bytes | str) -> Clear:

@@ -1,11 +1,15 @@
 """What a site gets for one real-time run: the arm command and the run package.
 
-The arm command (JSON on the control topic) names the campaign, iteration, the agreed start
-instant and every site's clock offset, and carries the coordinator's effective config as
+The arm command (JSON on the control topic) names the campaign, iteration and every site's
+clock offset, and carries the coordinator's effective config as
 TOML, so that sites started with the same config file follow the run parameters (window,
 delays, seed) while any other difference makes a site refuse. The run package (npz on the
 site's package topic) carries the arrays: the feedforward for each coupling signal the site
 receives and the emulated network's delays, losses and noise for each it sends.
+
+The start instant is not in the arm command: each site readies its device first and reports
+"armed", and only then does the coordinator pick the instant and send it (`start`), so that
+no site's readying can overrun it (the readiness barrier).
 """
 
 from __future__ import annotations
@@ -29,7 +33,6 @@ from idhil.runtime.realtime import messages
 class ArmCommand:
     campaign: str
     iteration: int
-    start_at_ns: int  # coordinator's wall clock
     offsets_ns: dict[str, int]  # each site's clock minus the coordinator's
     config_toml: str
     packages: dict[str, str]  # site -> sha256 of its run package
@@ -42,7 +45,7 @@ class ArmCommand:
         """Raises MessageError naming the field that is missing or of the wrong type."""
         return cls(
             messages.field(msg, "campaign", str), messages.field(msg, "iteration", int),
-            messages.field(msg, "start_at_ns", int), messages.mapping(msg, "offsets_ns", int),
+            messages.offsets_map(msg),
             messages.field(msg, "config_toml", str), messages.mapping(msg, "packages", str),
         )
 

@@ -5,9 +5,11 @@ itself with a retained status "ready" and waits for the coordinator:
 
 - `ping`: answer with its own receive/send timestamps (clock offset, clocks.clock_sync);
 - `arm`: check the coordinator's config against its own (run parameters aside) and refuse,
-  naming the keys, if anything else differs; fetch its run package; ready its device; start
-  stepping at the agreed instant; record; publish its record and status "done" (or
-  "aborted");
+  naming the keys, if anything else differs; fetch its run package; ready its device and
+  report "armed" (the readiness barrier: the device is held at its rest values, its own
+  watchdog fed, until the start);
+- `start`: the agreed start instant, which the coordinator picks once every site is armed;
+  step from it; record; publish its record and status "done" (or "aborted");
 - `offsets`: the clock offsets re-estimated during the run under way (its one-way delays
   are corrected with them from then on);
 - `abort`: stop the current run (recorded as aborted);
@@ -15,8 +17,9 @@ itself with a retained status "ready" and waits for the coordinator:
 - `shutdown`: leave.
 
 An e-stop (on the campaign's e-stop topic) is honoured in every phase and latches: the run
-under way ends with the device safe, a device being readied is made safe, and no run is armed
-until an operator clears it. Every message is checked against its schema
+under way ends with the device safe, a device being readied stops being readied (nothing is
+switched on after the latch) and is made safe, and no run is armed until an operator clears
+it. Every message is checked against its schema
 (`realtime.messages`) before it is acted on; one that fails is counted and reported in the
 status, never raised. Whatever ends the process (a signal, a lost broker, an unexpected
 error) ends a run under way with its device in the safe state and the others told.
@@ -34,7 +37,7 @@ import json
 import logging
 import signal
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -61,7 +64,7 @@ from idhil.runtime.realtime.site_run import SiteRun
 from idhil.runtime.records.live_view import LiveView
 from idhil.runtime.records.site_result import SiteResult
 from idhil.runtime.rig.adapter import DeviceAdapter
-from idhil.runtime.rig.setup import open_adapter
+from idhil.runtime.rig.setup import ReadyingStopped, open_adapter
 from idhil.runtime.sites.case_study import CaseStudy, build
 from idhil.runtime.sites.coupling import OutboundNetwork, SiteCoupling
 from idhil.runtime.sites.protocol import drives_device
@@ -70,6 +73,9 @@ log = logging.getLogger(__name__)
 
 SESSION_BACKOFF = Backoff(initial_s=0.2, factor=2.0, max_s=5.0)
 RECORD_BACKOFF = Backoff(initial_s=0.2, factor=1.5, max_s=2.0, attempts=20)  # ~30 s
+# How long past the coordinator's own bound (realtime.ready_timeout_s) an armed site waits
+# for the start before it gives up on its own: the coordinator may have gone.
+BARRIER_GRACE_S = 5.0
 
 
 @dataclass
@@ -79,10 +85,19 @@ class _Prepared:
     arm: run_plan.ArmCommand
     case: CaseStudy
     coupling: SiteCoupling
-    clock: FixedStepClock
-    start_ns: int
+    clock_cfg: ClockConfig
     adapter: DeviceAdapter | None
     warnings: list[str]
+
+
+@dataclass
+class _Barrier:
+    """An armed run waiting for its start instant (the readiness barrier)."""
+
+    iteration: int
+    go: asyncio.Event = field(default_factory=asyncio.Event)
+    start_at_ns: int | None = None  # coordinator's wall clock
+    reason: str = ""  # why the run ends before its first step
 
 
 class SiteProcess:
@@ -97,6 +112,7 @@ class SiteProcess:
         self.packages: dict[str, dict] = {}
         self.pending_arm: run_plan.ArmCommand | None = None
         self.run: SiteRun | None = None
+        self.barrier: _Barrier | None = None
         self.run_task: asyncio.Task | None = None
         self.client: aiomqtt.Client | None = None
         self.stop = asyncio.Event()
@@ -163,6 +179,9 @@ class SiteProcess:
     def _abort_run(self, reason: str) -> None:
         if self.run is not None:
             self.run.abort(reason)
+        if self.barrier is not None:
+            self.barrier.reason = self.barrier.reason or reason
+            self.barrier.go.set()
 
     async def status(self, state: str, **extra: Any) -> None:
         client = self.client
@@ -251,6 +270,8 @@ class SiteProcess:
         self.pending_arm = None
         if self.run is not None:
             self.run.estop(f"{stop.by}: {stop.reason}")
+        if self.barrier is not None:
+            self.barrier.go.set()  # the run ends before its first step (latched)
         if first:
             log.warning("emergency stop by %s (%s): %s (latched until cleared)", stop.principal,
                         stop.by, stop.reason)
@@ -271,14 +292,24 @@ class SiteProcess:
                                           json.dumps(reply))
         elif cmd == "arm":
             await self._arm(run_plan.ArmCommand.from_message(obj))
+        elif cmd == "start":
+            start = messages.start(obj)
+            barrier = self.barrier
+            if barrier is not None and start.iteration == barrier.iteration:
+                barrier.start_at_ns = start.start_at_ns
+                barrier.go.set()
         elif cmd == "offsets":
             update = messages.offsets(obj)
             if self.run is not None and update.iteration == self.run.iteration:
+                messages.offsets_change(self.run.coupling.offsets_ns, update.offsets_ns)
                 self.run.coupling.set_offsets(update.offsets_ns)
         elif cmd == "abort":
             ab = messages.abort(obj)
             if self.run is not None and ab.iteration == self.run.iteration:
                 self.run.abort(ab.reason)
+            if self.barrier is not None and ab.iteration == self.barrier.iteration:
+                self.barrier.reason = self.barrier.reason or ab.reason
+                self.barrier.go.set()
         elif cmd == "shutdown":
             self.stop.set()
 
@@ -342,10 +373,12 @@ class SiteProcess:
         folder.mkdir(parents=True, exist_ok=True)
         site = prepared.case.site(self.name)
         try:
+            start, why = await self._await_start(prepared)
+            clock = FixedStepClock(prepared.clock_cfg, start_wall_ns=start, steps=site.steps)
             with SiteRecorder(folder / f"{self.name}.mcap", site, prepared.case, arm,
-                              prepared.clock, self.live,
-                              prepared.case.cfg.realtime.live_every) as rec:
-                result = await self._run(prepared, rec)
+                              clock, self.live, prepared.case.cfg.realtime.live_every,
+                              start_at_ns=start) as rec:
+                result = await self._run(prepared, clock, rec, why)
                 rec.finish(result)
         finally:
             self.run = None
@@ -378,7 +411,6 @@ class SiteProcess:
             cpu_affinity=rt.cpu_affinity, mlockall=rt.mlockall,
         )
         warnings = apply_realtime_tuning(clock_cfg)
-        start = arm.start_at_ns + arm.offsets_ns.get(self.name, 0)
         coupling = SiteCoupling(
             site, case.links, case.rests(), self.campaign, arm.iteration,
             LoopScheduler(time.monotonic_ns),  # the step clock's scale (links.scheduler)
@@ -391,7 +423,12 @@ class SiteProcess:
         adapter = None
         if drives_device(site):
             try:
-                adapter = await open_adapter(self.name, cfg, site.device_rest())
+                adapter = await open_adapter(self.name, cfg, site.device_rest(),
+                                             may_energize=self._may_energize)
+            except ReadyingStopped as exc:  # an e-stop or a signal: nothing was switched on
+                await self.status(self._idle_state(), iteration=arm.iteration,
+                                  detail=f"emergency stop while readying the device: {exc}")
+                return None
             except Exception as exc:  # a rig that cannot be readied: refuse the run, say why
                 await self.status("aborted", iteration=arm.iteration,
                                   detail=f"device not ready: {type(exc).__name__}: {exc}")
@@ -403,26 +440,60 @@ class SiteProcess:
                 await self.status(self._idle_state(), iteration=arm.iteration,
                                   detail="emergency stop while readying the device")
                 return None
-        clock = FixedStepClock(clock_cfg, start_wall_ns=start, steps=site.steps)
-        return _Prepared(arm, case, coupling, clock, start, adapter, warnings)
+        return _Prepared(arm, case, coupling, clock_cfg, adapter, warnings)
 
-    async def _run(self, p: _Prepared, recorder: SiteRecorder) -> SiteResult:
+    def _may_energize(self) -> bool:
+        """Whether readying may go on to switch a device on (no e-stop latched, no signal):
+        asked right before each step that would."""
+        return self.latched is None and not self.stop.is_set()
+
+    async def _await_start(self, p: _Prepared) -> tuple[int, str]:
+        """The readiness barrier: say "armed" (the device is readied), hold the device at its
+        rest values until the coordinator's start command; returns step 0's instant on this
+        machine's wall clock and why the run ends before its first step ("" if it does not).
+        """
+        barrier = _Barrier(p.arm.iteration)
+        self.barrier = barrier
+        bound = p.case.cfg.realtime.ready_timeout_s + BARRIER_GRACE_S
+        hold = asyncio.create_task(p.adapter.hold(barrier.go)) if p.adapter else None
+        try:
+            if self.latched is None and not self.stop.is_set():
+                await self.status("armed", iteration=p.arm.iteration)
+                try:
+                    await asyncio.wait_for(barrier.go.wait(), bound)
+                except TimeoutError:
+                    barrier.reason = f"no start command within {bound:g} s of arming"
+        finally:
+            self.barrier = None
+            barrier.go.set()
+            if hold is not None:
+                await hold
+        if barrier.start_at_ns is None or barrier.reason:
+            return time.time_ns(), barrier.reason or "ended before its start"
+        return barrier.start_at_ns + p.arm.offsets_ns.get(self.name, 0), ""
+
+    async def _run(self, p: _Prepared, clock: FixedStepClock, recorder: SiteRecorder,
+                   why: str = "") -> SiteResult:
         for w in p.warnings:
             recorder.event(time.time_ns(), "warning", w)
         p.coupling.on_sample = recorder.sample
-        run = SiteRun(p.coupling, p.arm.iteration, recorder, p.adapter, self._announce_abort)
+        run = SiteRun(p.coupling, p.arm.iteration, recorder, p.adapter, self._announce_abort,
+                      abort_stale_s=p.case.cfg.run.abort_stale_s)
         self.run = run
         if self.latched is not None:
             run.estop(f"{self.latched.principal}: {self.latched.reason}")
+        elif why:
+            run.abort(why)
         self.plane.attach(p.coupling.receive)
         refused_before = self.plane.refused if isinstance(self.plane, UdpPlane) else 0
         messages_before = self.refused.as_dict()
-        await self.status("armed", iteration=p.arm.iteration, start_at_ns=p.start_ns)
+        if not run.abort_reason:
+            await self.status("running", iteration=p.arm.iteration)
         ticker = asyncio.create_task(publish_progress(
             self._publish_progress, lambda: self._progress(recorder, p.arm.iteration)))
         try:
-            result = await run.run(p.clock.ticks(), lambda: _clock_meta(p.clock),
-                                   start_ns=p.clock.start_monotonic_ns)
+            result = await run.run(clock.ticks(), lambda: _clock_meta(clock),
+                                   start_ns=clock.start_monotonic_ns)
         except Exception as exc:  # the run failed: the device still ends safe, others told
             log.exception("run %d failed", p.arm.iteration)
             run.abort(f"{type(exc).__name__}: {exc}")

@@ -33,6 +33,7 @@ class SiteRecorder:
     def __init__(
         self, path: Path, site: Site, case: CaseStudy, arm: ArmCommand,
         clock: FixedStepClock | None = None, live: LiveSink | None = None, live_every: int = 1,
+        start_at_ns: int = 0,
     ) -> None:
         self.site = site
         self.dt = site.dt
@@ -42,7 +43,7 @@ class SiteRecorder:
             path,
             metadata={"site": site.name, "campaign": arm.campaign,
                       "iteration": str(arm.iteration), "dt_s": repr(site.dt),
-                      "steps": str(site.steps), "start_at_ns": str(arm.start_at_ns)},
+                      "steps": str(site.steps), "start_at_ns": str(start_at_ns)},
             events=mr.events_channel(site.name), source=site.name, live=live,
         )
         self.links_in = [ln for ln in case.links if ln.receiver == site.name]

@@ -9,6 +9,14 @@ device through the safety supervisor. Everything is kept per step for the run's
 A run ends early when it is aborted (coordinator, signal, a trip, an e-stop): the others are
 told first (`announce`), then the device goes to its safe state. An e-stop is honoured
 whenever it comes, before the first step too.
+
+Time, not steps, judges what is old (DESIGN.md, safety invariants): the age of a held
+coupling sample is the time since its step began on the run's common timeline (step 0 at
+the agreed instant, one step per dt), read from the monotonic clock when it is used, so a
+site that runs overdue steps back to back (the clock's catch-up) sees the ages the samples
+really have. A partner from which nothing fresh has come for `abort_stale_s` ends the run
+at once (`partner_lost`), and the others are told: the run would step on what that lab's
+rig did seconds ago.
 """
 
 from __future__ import annotations
@@ -47,6 +55,7 @@ class SiteRun:
         recorder: Any = None,
         adapter: DeviceAdapter | None = None,
         announce: Announce | None = None,
+        abort_stale_s: float = math.inf,
     ) -> None:
         self.site = coupling.site
         self.coupling = coupling
@@ -54,7 +63,10 @@ class SiteRun:
         self.recorder = recorder
         self.adapter = adapter
         self.announce = announce
+        self.abort_stale_s = abort_stale_s
         self.k = -1  # the step under way (-1: none yet)
+        self._origin_ns = 0  # step 0's deadline, time.monotonic_ns() scale
+        self._dt_ns = int(round(coupling.site.dt * 1e9))
         self.abort_reason = ""
         self.abort_t_ns = 0
         self.events: list[dict[str, Any]] = []
@@ -88,15 +100,22 @@ class SiteRun:
         inputs = np.full((n, len(site.input_names)), math.nan)
         stepped = np.zeros(n, dtype=bool)
         state = site.initial_state()
-        dt_ns = int(round(site.dt * 1e9))
+        dt_ns = self._dt_ns
+        self._origin_ns = start_ns
         async for k in ticks:
             self.k = k
+            if not self._origin_ns:  # no agreed instant: the timeline starts at this tick
+                self._origin_ns = time.monotonic_ns() - k * dt_ns
             if self.abort_reason:
                 break
             reading = self._read_device(k)
             if self.abort_reason:
                 break
             x = self.coupling.inputs(k, reading)
+            lost = self.partner_lost(time.monotonic_ns())
+            if lost:
+                self.abort(lost)
+                break
             try:
                 state, out = site.step(state, k, x)
             except StepFailed as exc:  # the model cannot go on (an FMU's doStep failed)
@@ -120,7 +139,7 @@ class SiteRun:
         sup = adapter.supervisor
         if adapter.error:
             sup.trip(k, f"device error: {adapter.error}")
-        sup.readback(k, reading if fresh or k == 0 else None)
+        sup.readback(k, reading if fresh else None, time.monotonic_ns())
         if sup.tripped:
             self.abort(f"trip: {sup.tripped}")
         return reading
@@ -131,12 +150,33 @@ class SiteRun:
         if adapter is None:
             return True
         wanted = tuple(out[i] for i in self._setpoints)
-        command = adapter.supervisor.command(k, wanted, self.coupling.primary_age(k))
+        primary = self.coupling.links_in[0].name if self.coupling.links_in else ""
+        age_s = self.age_s(primary, time.monotonic_ns()) if primary else 0.0
+        command = adapter.supervisor.command(k, wanted, age_s)
         if adapter.supervisor.tripped:
             self.abort(f"trip: {adapter.supervisor.tripped}")
             return False  # straight to the safe state, within this step
         adapter.send(k, command)
         return True
+
+    def age_s(self, link: str, now_ns: int) -> float:
+        """How old the sample `link`'s receiver holds is at `now_ns` (monotonic), s: the time
+        since its step began on the run's timeline; before the first sample, since step -1
+        (a link that delivers nothing ages from the start, as in the records)."""
+        step = self.coupling.receivers[link].step
+        return max(now_ns - self._origin_ns - step * self._dt_ns, 0) / 1e9
+
+    def partner_lost(self, now_ns: int) -> str:
+        """Why the run must end because a partner went silent (nothing fresh from it for
+        abort_stale_s), or ""."""
+        for ln in self.coupling.links_in:
+            age = self.age_s(ln.name, now_ns)
+            if age > self.abort_stale_s:
+                what = ("nothing arrived" if self.coupling.receivers[ln.name].step < 0
+                        else "nothing fresh")
+                return (f"partner lost: link {ln.name}: {what} from {ln.sender} for "
+                        f"{age:.2f} s (run.abort_stale_s {self.abort_stale_s:g} s)")
+        return ""
 
     async def _finish(
         self, outputs: np.ndarray, inputs: np.ndarray, stepped: np.ndarray,

@@ -6,6 +6,11 @@ the next step uses. An exchange still in flight when the next step comes is not 
 that step sends nothing and reads nothing new (the heartbeat watchdog counts it). Any
 device error latches the driver's fault; the supervisor trips and the runtime puts the
 device in its safe state.
+
+Between readying and the run's first step (the readiness barrier, while the other sites
+ready theirs) the adapter holds the device at the supervisor's safe values, one exchange
+every HOLD_PERIOD_S (`hold`): the device's own communication watchdog stays fed however long
+the others take, and the first step finds a fresh readback.
 """
 
 from __future__ import annotations
@@ -17,6 +22,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from idhil.runtime.rig.safety import Supervisor
+
+# An exchange at rest this often while waiting for the start: well inside the devices' own
+# watchdogs (the dyno's CAN command timeout is 0.5 s, the cycler's watchdog 2 s by default).
+HOLD_PERIOD_S = 0.1
 
 
 @dataclass
@@ -48,6 +57,17 @@ class DeviceAdapter:
             return
         self.sent_log.append((k, command))
         self.pending = asyncio.create_task(self._exchange(command))
+
+    async def hold(self, done: asyncio.Event) -> None:
+        """Send the safe values every HOLD_PERIOD_S until `done` is set; returns with no
+        exchange in flight (the first step's own exchange must not find one)."""
+        while not done.is_set():
+            self.send(-1, self.supervisor.safe)
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(done.wait(), HOLD_PERIOD_S)
+        if self.pending is not None and not self.pending.done():
+            with contextlib.suppress(BaseException):
+                await self.pending
 
     async def _exchange(self, command: tuple[float, ...]) -> None:
         try:

@@ -3,10 +3,10 @@
 Per device, per set point: a value range and a rate of change (declared limits, from config);
 a command outside is clamped to them and the clamp recorded. Watchdogs:
 
-- link staleness: the coupling input a device's command depends on has had no fresh sample
-  for `stale_steps` steps: hold the last command for `hold_steps`, then ramp it to the safe
-  value over `ramp_steps`, then trip;
-- heartbeat: no readback from the device for `heartbeat_steps` steps: trip;
+- link staleness: the coupling sample a device's command depends on is older than
+  `stale_s`: hold the last command for `hold_s`, then ramp it to the safe value over
+  `ramp_s`, then trip;
+- heartbeat: the device's last valid readback is older than `heartbeat_s`: trip;
 - plausibility of the readback (cell voltage outside its window, torque where the speed says
   there can be none, temperature...): trip;
 - an emergency stop (operator, the e-stop button, any site's supervisor): trip.
@@ -14,6 +14,11 @@ a command outside is clamped to them and the clamp recorded. Watchdogs:
 A trip caused by the device itself (a fault, no readback, an implausible one, a command that
 is not a number) latches: the site raises an e-stop for every site, which only an operator
 clears. A stale coupling input only ends the run: the rig is fine, the link was not.
+
+Every bound is a time (s), judged on the monotonic clock, never a count of steps: a site that
+starts late or stalls runs its overdue steps back to back (the clock's catch-up), and a count
+of steps without a readback would grow by the stall's length in steps while no time passes
+for the device. Only what is older than the bound, measured in seconds, trips.
 
 A trip is final for the run: from then on only the safe values go out and the runtime puts
 the device in its safe state (cycler output off, dyno to idle and standby) within one step.
@@ -39,10 +44,12 @@ class SetpointLimit:
 
 @dataclass(frozen=True)
 class Watchdog:
-    stale_steps: int = 50
-    hold_steps: int = 20
-    ramp_steps: int = 50
-    heartbeat_steps: int = 30
+    """The supervisor's bounds in time, s (module docstring)."""
+
+    stale_s: float = 0.5
+    hold_s: float = 0.2
+    ramp_s: float = 0.5
+    heartbeat_s: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -73,7 +80,8 @@ class Supervisor:
         self.latching = False  # the trip is about the device itself: an e-stop for everyone
         self.events: list[Event] = []
         self._ramp_from: tuple[float, ...] | None = None
-        self._no_readback = 0
+        self._readback_ns: int | None = None  # when the last valid readback was taken
+        self._holding = False
 
     @property
     def safe(self) -> tuple[float, ...]:
@@ -88,42 +96,50 @@ class Supervisor:
             self.latching = latch
             self.events.append(Event(k, kind, f"{self.device}: {cause}"))
 
-    def readback(self, k: int, reading: tuple[float, ...] | None) -> None:
-        """What the device said this step (None: nothing came back)."""
+    def readback(self, k: int, reading: tuple[float, ...] | None, now_ns: int) -> None:
+        """What the device said since the last call (None: nothing new) at `now_ns`
+        (time.monotonic_ns()). The heartbeat's time runs from the first call on."""
         if reading is None:
-            self._no_readback += 1
-            if self._no_readback > self.watchdog.heartbeat_steps:
-                self.trip(k, f"no readback for {self._no_readback} steps (heartbeat)")
+            if self._readback_ns is None:
+                self._readback_ns = now_ns
+            age_s = (now_ns - self._readback_ns) / 1e9
+            if age_s > self.watchdog.heartbeat_s:
+                self.trip(k, f"no readback for {age_s * 1e3:.0f} ms (heartbeat "
+                          f"{self.watchdog.heartbeat_s * 1e3:.0f} ms)")
             return
-        self._no_readback = 0
+        self._readback_ns = now_ns
         problem = self.plausible(reading)
         if problem:
             self.trip(k, f"implausible readback: {problem}")
 
-    def command(self, k: int, wanted: tuple[float, ...], input_age: int) -> tuple[float, ...]:
+    def command(self, k: int, wanted: tuple[float, ...], input_age_s: float
+                ) -> tuple[float, ...]:
         """The command that may go to the device at step k, given what the site wants and the
-        age (steps) of the coupling sample it was computed from."""
+        age (s) of the coupling sample it was computed from."""
         if self.tripped:
             return self.safe
         wd = self.watchdog
-        over = input_age - wd.stale_steps
-        if over > wd.hold_steps + wd.ramp_steps:
-            self.trip(k, f"coupling input stale for {input_age} steps (watchdog)", latch=False)
+        over = input_age_s - wd.stale_s
+        ms = f"{input_age_s * 1e3:.0f} ms"
+        if over > wd.hold_s + wd.ramp_s:
+            self.trip(k, f"coupling input stale for {ms} (watchdog)", latch=False)
             return self.safe
-        if over > wd.hold_steps:
+        if over > wd.hold_s:
             if self._ramp_from is None:
                 self._ramp_from = self.last
-                self.events.append(Event(k, "ramp", f"{self.device}: input stale "
-                                         f"{input_age} steps, ramping to the safe state"))
-            frac = (over - wd.hold_steps) / wd.ramp_steps
+                self.events.append(Event(k, "ramp", f"{self.device}: input stale {ms}, "
+                                         "ramping to the safe state"))
+            frac = min((over - wd.hold_s) / wd.ramp_s, 1.0)
             target = tuple(a + (s - a) * frac for a, s in zip(self._ramp_from, self.safe))
             return self._limit(k, target)
         if over > 0:
-            if over == 1:
-                self.events.append(Event(k, "hold", f"{self.device}: input stale "
-                                         f"{input_age} steps, holding the last command"))
+            if not self._holding:
+                self._holding = True
+                self.events.append(Event(k, "hold", f"{self.device}: input stale {ms}, "
+                                         "holding the last command"))
             return self.last
         self._ramp_from = None
+        self._holding = False
         return self._limit(k, wanted)
 
     def _limit(self, k: int, wanted: tuple[float, ...]) -> tuple[float, ...]:

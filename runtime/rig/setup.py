@@ -4,11 +4,16 @@ Readying a device for a run: it must be the device the config names (its identit
 site takes remote control and holds it for the run (the device refuses another controller
 meanwhile), and sets the device's own communication watchdog where the protocol has one,
 verified by reading it back (`dyno_watchdog_s`, `cycler_watchdog_s`; 0 leaves it as it is).
+
+Readying stops at an e-stop: right before each step that switches something on (the dyno's
+start, the cycler's output) it asks `may_energize`, and if that says no, nothing is switched
+on: the link is closed and `ReadyingStopped` raised.
 """
 
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 
 from idhil.runtime.config.schema import Config
 from idhil.runtime.rig.adapter import DeviceAdapter
@@ -20,9 +25,18 @@ DEVICE_TIMEOUT_S = 0.25  # an exchange unanswered this long: the device has stop
 log = logging.getLogger(__name__)
 
 
+class ReadyingStopped(Exception):
+    """Readying was stopped before anything was switched on (an e-stop, a signal)."""
+
+
+def _energize_gate(may_energize: Callable[[], bool] | None, what: str) -> None:
+    if may_energize is not None and not may_energize():
+        raise ReadyingStopped(f"stopped before {what}")
+
+
 def watchdog(cfg: Config) -> Watchdog:
     s = cfg.safety
-    return Watchdog(s.stale_steps, s.hold_steps, s.ramp_steps, s.heartbeat_steps)
+    return Watchdog(s.stale_s, s.hold_s, s.ramp_s, s.heartbeat_s)
 
 
 def dyno_supervisor(cfg: Config) -> Supervisor:
@@ -58,17 +72,19 @@ def cycler_supervisor(cfg: Config) -> Supervisor:
     return Supervisor("cycler", limits, cfg.run.dt_s, watchdog(cfg), plausible)
 
 
-async def open_adapter(site_name: str, cfg: Config, rest: tuple[float, ...]) -> DeviceAdapter:
+async def open_adapter(site_name: str, cfg: Config, rest: tuple[float, ...],
+                       may_energize: Callable[[], bool] | None = None) -> DeviceAdapter:
     """Connect and ready the device of a rig site; raises BridgeError naming the URL (or
-    ConfigError naming the identity key), with the link closed again."""
+    ConfigError naming the identity key, or ReadyingStopped), with the link closed again."""
     if site_name == "engine":
-        return await _open_dyno(cfg, rest)
+        return await _open_dyno(cfg, rest, may_energize)
     if site_name == "battery":
-        return await _open_cycler(cfg, rest)
+        return await _open_cycler(cfg, rest, may_energize)
     raise ValueError(f"site {site_name} drives no device")
 
 
-async def _open_dyno(cfg: Config, rest: tuple[float, ...]) -> DeviceAdapter:
+async def _open_dyno(cfg: Config, rest: tuple[float, ...],
+                     may_energize: Callable[[], bool] | None) -> DeviceAdapter:
     from idhil.bridges.devices.dyno import Dyno, DynoConfig, DynoLimits
 
     rig = cfg.sites.engine
@@ -87,6 +103,7 @@ async def _open_dyno(cfg: Config, rest: tuple[float, ...]) -> DeviceAdapter:
                          f"test bed at {rig.dyno_ak}")
         await dyno.remote()  # sets the AK watchdog and reads it back
         log.info("dyno in remote; AK watchdog %s", _seconds(dyno.watchdog_s))
+        _energize_gate(may_energize, "starting the test bed")
         await dyno.start(wait=True)
     except BaseException:
         await dyno.close(safe=False)  # a failure past remote() has gone safe already
@@ -100,7 +117,8 @@ async def _open_dyno(cfg: Config, rest: tuple[float, ...]) -> DeviceAdapter:
                          dyno_supervisor(cfg), rest)
 
 
-async def _open_cycler(cfg: Config, rest: tuple[float, ...]) -> DeviceAdapter:
+async def _open_cycler(cfg: Config, rest: tuple[float, ...],
+                       may_energize: Callable[[], bool] | None) -> DeviceAdapter:
     from idhil.bridges.devices.cycler import Cycler, CyclerConfig
 
     bat = cfg.sites.battery
@@ -113,6 +131,7 @@ async def _open_cycler(cfg: Config, rest: tuple[float, ...]) -> DeviceAdapter:
         await cycler.remote()  # sets the watchdog (SCPI) and reads it back
         log.info("cycler in remote; watchdog %s", _seconds(cycler.watchdog_s))
         await cycler.set_current(0.0)
+        _energize_gate(may_energize, "switching the output on")
         await cycler.output(True)
     except BaseException:
         await cycler.close(safe=False)

@@ -112,7 +112,8 @@ def test_a_test_bed_of_another_version_fails_naming_the_key(tmp_path, capsys, st
     ('[sites.battery]\ncycler_idn = "(unclosed"\n', "sites.battery.cycler_idn: not a regular"),
     ('[sites.engine]\ndyno_ak = "tcp://127.0.0.1:1"\n', "needs both dyno_ak and dyno_can"),
     ('[sites.engine]\ndyno_watchdog_s = 0.1\n', "sites.engine.dyno_watchdog_s"),
-    ('[sites.battery]\ncycler_watchdog_s = 1.0\n', "longer than realtime.start_delay_s"),
+    ('[sites.battery]\ncycler_watchdog_s = 0.2\n', "cycler_watchdog_s: must be 0 (not set) or "
+     "at least 0.5 s"),
 ])
 def test_a_bad_rig_key_is_one_line_and_exit_2_without_probing(tmp_path, capsys, toml, problem):
     path = tmp_path / "site.toml"
@@ -120,3 +121,21 @@ def test_a_bad_rig_key_is_one_line_and_exit_2_without_probing(tmp_path, capsys, 
     assert cli.main(["check", str(path)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and problem in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize(("toml", "problem"), [
+    ("[ilc]\nkp = 1e300\n", "ilc.kp: 1e+300 is not a learning gain"),
+    ("[ilc.override.P_gen]\nkd = -5.0\n", "ilc.override.P_gen.kd: -5 is not a learning gain"),
+    ("[links.P_gen]\nnoise_std = 1e300\n", "links.P_gen.noise_std: 1e+300 W is beyond"),
+    ('[campaign]\nname = "a\\u0000b"\n', "campaign.name: 'a\\x00b' must be a plain name"),
+    ('[campaign]\nname = "x/+/#"\n', "campaign.name"),
+    ("[safety]\nheartbeat_s = 0.001\n", "safety.heartbeat_s: 0.001 s is outside 0.01-10 s"),
+])
+def test_absurd_gains_noise_names_and_bounds_are_one_line_and_exit_2(tmp_path, capsys, toml,
+                                                                    problem):
+    path = tmp_path / "absurd.toml"
+    path.write_text(toml)
+    assert cli.main(["check", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and problem in err and "Traceback" not in err, err
+

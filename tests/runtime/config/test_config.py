@@ -42,7 +42,7 @@ def test_the_rigs_are_as_they_are_by_default_and_ideal_on_request():
         ({"pack": {"series": 0}}, "pack.series"),
         ({"realtime": {"broker": "http://x"}}, "realtime.broker"),
         ({"realtime": {"data_plane": "udp"}}, "realtime.udp_ports"),
-        ({"safety": {"stale_steps": 0}}, "safety.stale_steps"),
+        ({"safety": {"stale_s": 0.0}}, "safety.stale_s"),
         ({"rig": {"dyno_inertia_kg_m2": 0.0}}, "rig.dyno_inertia_kg_m2: must be > 0"),
         ({"rig": {"torque_noise_nm": -1.0}}, "rig.torque_noise_nm: must be >= 0"),
         ({"rig": {"cell_temperature_c": 200.0}}, "rig.cell_temperature_c"),

@@ -62,3 +62,14 @@ def test_missed_steps_degrade_a_run_and_a_sites_own_abort_comes_first(case):
     assert verdict(rec, RULES, missed={"engine": 3}) == "degraded: missed steps engine 3"
     assert verdict(rec, RULES, "site battery aborted: trip", {"engine": 3}) == (
         "site battery aborted: trip")
+
+
+def test_a_stalled_site_degrades_the_run_and_is_learned_from_only_if_allowed(case):
+    n = case.steps
+    rec = run_with(case, "P_batt_des", np.full(n, 70.0), np.zeros(n, bool))
+    rules = replace(RULES, degraded_late_s=0.1)
+    late = {"vehicle": 0.002, "engine": 0.31, "battery": 0.0}
+    assert verdict(rec, rules, late=late) == (
+        "degraded: a step began late (stall) at engine 310 ms (realtime.degraded_late_s 0.1 s)")
+    assert verdict(rec, replace(rules, learn_from_degraded=True), late=late) == ""
+    assert verdict(rec, rules, late={"vehicle": 0.002, "engine": 0.09}) == ""  # jitter

@@ -1,5 +1,7 @@
 """The safety supervisor by its declared rules: clamps and rates, the stale-input watchdog's
-hold -> ramp -> trip, the heartbeat, plausibility, and a trip that is final."""
+hold -> ramp -> trip, the heartbeat, plausibility, and a trip that is final. Every bound is a
+time: a stretch of steps without a readback trips only once the readback is older than the
+bound, however many steps ran meanwhile (a site catching up after a stall)."""
 
 from __future__ import annotations
 
@@ -10,7 +12,8 @@ import pytest
 from idhil.runtime.rig.safety import SetpointLimit, Supervisor, Watchdog
 
 DT = 0.01
-WD = Watchdog(stale_steps=5, hold_steps=3, ramp_steps=4, heartbeat_steps=2)
+WD = Watchdog(stale_s=0.055, hold_s=0.03, ramp_s=0.04, heartbeat_s=0.025)
+MS = 1_000_000  # ns
 
 
 def supervisor(plausible=None) -> Supervisor:
@@ -34,13 +37,14 @@ def test_a_stale_input_holds_then_ramps_to_the_safe_value_then_trips():
     for k in range(10):
         sup.command(k, (5.0 * (k + 1),), 0)  # reach 50 A within the rate limit
     assert sup.last == (50.0,)
-    got = [sup.command(10 + i, (90.0,), age) for i, age in enumerate(range(5, 15))]
-    # age 5 = the limit: still live; 6..8: hold the last; 9..12: ramp 90 -> 0 in four
-    # steps; 13: trip
+    got = [sup.command(10 + i, (90.0,), age_ms / 1e3)
+           for i, age_ms in enumerate(range(50, 150, 10))]
+    # 50 ms: within the 55-ms bound, live; 60..80: hold the last; 90..120: ramp from 90 A
+    # over 40 ms (an eighth, three eighths, ... of the way); 130: past hold + ramp, trip
     assert got[0] == (90.0,)
     assert got[1:4] == [(90.0,)] * 3
-    assert [round(v[0], 6) for v in got[4:8]] == [67.5, 45.0, 22.5, 0.0]
-    assert got[8] == (0.0,) and sup.tripped.startswith("coupling input stale")
+    assert [round(v[0], 6) for v in got[4:8]] == [78.75, 56.25, 33.75, 11.25]
+    assert got[8] == (0.0,) and sup.tripped.startswith("coupling input stale for 130 ms")
     kinds = [e.kind for e in sup.events if e.kind != "clamp"]
     assert kinds == ["hold", "ramp", "trip"]
 
@@ -48,26 +52,48 @@ def test_a_stale_input_holds_then_ramps_to_the_safe_value_then_trips():
 def test_a_fresh_input_during_the_hold_resumes_normal_commands():
     sup = supervisor()
     sup.command(0, (5.0,), 0)
-    assert sup.command(1, (9.0,), 7) == (5.0,)  # holding
+    assert sup.command(1, (9.0,), 0.07) == (5.0,)  # holding
     assert sup.command(2, (9.0,), 0) == (9.0,)
     assert not sup.tripped
 
 
 def test_no_readback_for_longer_than_the_heartbeat_trips():
     sup = supervisor()
-    sup.readback(0, (3.3, 0.0))
-    sup.readback(1, None)
-    sup.readback(2, None)
+    sup.readback(0, (3.3, 0.0), 0)
+    sup.readback(1, None, 10 * MS)
+    sup.readback(2, None, 25 * MS)  # exactly the bound: not older than it
     assert not sup.tripped
-    sup.readback(3, None)
+    sup.readback(3, None, 26 * MS)
+    assert sup.tripped == "no readback for 26 ms (heartbeat 25 ms)"
+
+
+def test_a_stall_caught_up_in_many_steps_trips_only_past_the_bound_in_time():
+    sup = supervisor()
+    sup.readback(0, (3.3, 0.0), 0)
+    for k in range(1, 100):  # 99 overdue steps run back to back within 20 ms
+        sup.readback(k, None, k * MS // 5)
+    assert not sup.tripped
+    sup.readback(100, (3.3, 0.0), 21 * MS)  # the readback came: the heartbeat starts anew
+    sup.readback(101, None, 45 * MS)
+    assert not sup.tripped
+    sup.readback(102, None, 47 * MS)
+    assert "heartbeat" in sup.tripped
+
+
+def test_the_heartbeat_runs_from_the_first_step_when_no_readback_came_yet():
+    sup = supervisor()
+    sup.readback(0, None, 1000 * MS)
+    sup.readback(1, None, 1020 * MS)
+    assert not sup.tripped
+    sup.readback(2, None, 1030 * MS)
     assert "heartbeat" in sup.tripped
 
 
 def test_an_implausible_readback_trips():
     sup = supervisor(lambda r: "cell voltage 4.2 V" if r[0] > 3.65 else "")
-    sup.readback(0, (3.3, 1.0))
+    sup.readback(0, (3.3, 1.0), 0)
     assert not sup.tripped
-    sup.readback(1, (4.2, 1.0))
+    sup.readback(1, (4.2, 1.0), 10 * MS)
     assert sup.tripped == "implausible readback: cell voltage 4.2 V"
 
 

@@ -70,3 +70,56 @@ def test_a_device_with_another_identity_is_not_readied_and_its_link_is_closed(ru
             assert not any(x.name.startswith("LAN") for x in d.sessions)
 
     run(main())
+
+
+def test_an_estop_during_readying_stops_it_before_anything_is_switched_on(run):
+    """The gate is asked right before each step that energizes: with an e-stop latched by
+    then, the cycler's output is never switched on and the test bed never started."""
+    from idhil.runtime.rig.setup import ReadyingStopped
+
+    async def main():
+        listen = ["tcp://127.0.0.1:0", "can+socketcand://127.0.0.1:0"]
+        async with await start_standin("cycler", ["tcp://127.0.0.1:0"], OPTS) as c, \
+                await start_standin("dyno", listen, OPTS) as d:
+            cfg = rig_config(cycler=c.address("stream"), dyno_ak=d.address("stream"),
+                             dyno_can=d.address("can"))
+            asked: list[bool] = []
+
+            def may_energize() -> bool:  # the e-stop latched during readying: no
+                asked.append(c.device.remote)
+                return False
+
+            with pytest.raises(ReadyingStopped, match="before switching the output on"):
+                await open_adapter("battery", cfg, (3.3, 0.0), may_energize=may_energize)
+            with pytest.raises(ReadyingStopped, match="before starting the test bed"):
+                await open_adapter("engine", cfg, (0.0, 0.0), may_energize=may_energize)
+            assert asked == [True, True]  # asked after taking remote, i.e. during readying
+            assert not c.device.output_on
+            assert 1.0 not in c.log.values("output")
+            assert d.device.state.value == "STBY"
+
+    run(main(), timeout=30)
+
+
+def test_a_readied_cycler_is_held_at_rest_past_its_own_watchdog_until_the_start(run):
+    """The readiness barrier may last longer than the cycler's watchdog: the adapter's hold
+    feeds it (an exchange at rest every 0.1 s), so the output is still on and the readback
+    fresh when the start comes."""
+
+    async def main():
+        async with await start_standin("cycler", ["tcp://127.0.0.1:0"], OPTS) as s:
+            cfg = rig_config(cycler=s.address("stream"), cycler_watchdog_s=0.5)
+            adapter = await open_adapter("battery", cfg, (3.3, 0.0))
+            start = asyncio.Event()
+            holding = asyncio.create_task(adapter.hold(start))
+            await asyncio.sleep(1.2)  # more than twice the device's watchdog
+            start.set()
+            await holding
+            on, error = s.device.output_on, adapter.error
+            _, fresh = adapter.reading()
+            await adapter.close()
+            return on, error, fresh, adapter.pending
+
+    on, error, fresh, pending = run(main(), timeout=30)
+    assert on and not error and fresh
+    assert pending is None or pending.done()  # the first step finds no exchange in flight
