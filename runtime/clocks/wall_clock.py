@@ -438,6 +438,12 @@ class FixedStepClock:
                 if late >= dt:
                     if cfg.overrun == "catchup":
                         self._late_steps += 1
+                        # An overdue step has no sleep before it, so the loop's other tasks
+                        # (the network's receive, a device's exchange) would not run until
+                        # the site has caught up: let them have one turn per step.
+                        self._cpu_ns += cpu() - cpu_a
+                        await asyncio.sleep(0)
+                        cpu_a = cpu()
                     else:
                         k, late = self._skip(k, late)
                         if self._steps is not None and k >= self._steps:

@@ -314,3 +314,34 @@ def test_the_timerfd_clock_steps_under_a_preloaded_time_faker():
     assert stats["timer"] == "timerfd" and stats["steps"] == 50 and stats["missed"] == 0
     # step 0 began at the agreed instant on the (faked) wall clock it was agreed on
     assert 0 <= stats["wall_at_step0_ns"] - stats["start"] < 20_000_000
+
+
+def test_catching_up_overdue_steps_lets_the_loops_other_tasks_run_between_them():
+    """A site 20 steps behind (a late start, a stall) runs its overdue steps back to back;
+    the network's receive and the device's exchange still get a turn before each, so the
+    catch-up does not starve them (the samples and readbacks that came meanwhile)."""
+    dt_s = 0.01
+
+    async def main() -> list[int]:
+        turns = 0
+
+        async def other_task() -> None:
+            nonlocal turns
+            while True:
+                turns += 1
+                await asyncio.sleep(0)
+
+        start = time.time_ns() - round(20.5 * dt_s * 1e9)
+        clock = FixedStepClock(ClockConfig(dt_s=dt_s, overrun="catchup"),
+                               start_wall_ns=start, steps=20)
+        task = asyncio.create_task(other_task())
+        await asyncio.sleep(0)
+        seen = []
+        async for _k in clock.ticks():
+            seen.append(turns)
+        task.cancel()
+        assert clock.late_steps >= 15
+        return seen
+
+    seen = asyncio.run(main())
+    assert all(b > a for a, b in pairwise(seen[:16]))  # a turn before each late step

@@ -38,6 +38,13 @@ def test_a_malformed_control_message_is_refused_with_a_reason(payload, reason):
     ({"cmd": "abort", "iteration": "3"}, messages.abort),
     ({"cmd": "offsets", "iteration": 0, "offsets_ns": {"engine": 1.5}}, messages.offsets),
     ({"cmd": "offsets", "offsets_ns": {}}, messages.offsets),
+    ({"cmd": "offsets", "iteration": 0, "offsets_ns": {"engine": 10**30}}, messages.offsets),
+    ({"cmd": "offsets", "iteration": 0, "offsets_ns": {"engine": -601 * 10**9}},
+     messages.offsets),
+    ({"cmd": "arm", "campaign": "c", "iteration": 0, "offsets_ns": {"vehicle": 10**30},
+      "config_toml": "", "packages": {}}, ArmCommand.from_message),
+    ({"cmd": "start", "iteration": 0, "start_at_ns": 0}, messages.start),
+    ({"cmd": "start", "iteration": 0}, messages.start),
     ({"cmd": "arm", "campaign": "c", "iteration": 0, "start_at_ns": 1,
       "offsets_ns": {"vehicle": "0"}, "config_toml": "", "packages": {}},
      ArmCommand.from_message),
@@ -105,3 +112,19 @@ def test_nothing_a_peer_sends_raises_anything_but_a_message_error(payload):
                       "arm": ArmCommand.from_message}.get(cmd)
                 if fn is not None:
                     fn(obj)
+
+
+def test_an_offset_beyond_its_physical_bounds_is_refused_with_its_own_reason():
+    with pytest.raises(messages.MessageError) as far:
+        messages.offsets({"iteration": 1, "offsets_ns": {"battery": 10**30}})
+    assert far.value.reason == "offset_range"
+    held = {"battery": -250_000_000, "engine": 180_000_000}
+    messages.offsets_change(held, {"battery": -249_000_000, "vehicle": 5})  # drift: taken
+    with pytest.raises(messages.MessageError) as jump:
+        messages.offsets_change(held, {"engine": 180_000_000 + 101_000_000})
+    assert jump.value.reason == "offset_jump" and "101 ms" in str(jump.value)
+
+
+def test_the_start_command_parses_once_every_site_is_armed():
+    cmd, obj = messages.control(b'{"cmd": "start", "iteration": 3, "start_at_ns": 17}')
+    assert cmd == "start" and messages.start(obj) == messages.Start(3, 17)
