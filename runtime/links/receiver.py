@@ -56,6 +56,7 @@ class Receiver:
     values: tuple[float, ...] = ()
     step: int = -1  # step tag of the held sample (-1: none yet)
     seq: int = -1
+    taken_ns: int = 0  # arrival instant of the held sample (the caller's clock; 0: none)
     now: int = -1  # the receiver's own step: the last one it read
     # The sample read before the one read now (a predictor's second point): what was held at
     # the last read that held something else.
@@ -91,6 +92,7 @@ class Receiver:
             return REORDERED
         self._taken.append(True)
         self.seq, self.step, self.values = env.seq, env.step, env.values
+        self.taken_ns = arrival_ns
         return ACCEPTED
 
     def refusal(self, env: Envelope) -> str:

@@ -14,9 +14,11 @@ Time, not steps, judges what is old (DESIGN.md, safety invariants): the age of a
 coupling sample is the time since its step began on the run's common timeline (step 0 at
 the agreed instant, one step per dt), read from the monotonic clock when it is used, so a
 site that runs overdue steps back to back (the clock's catch-up) sees the ages the samples
-really have. A partner from which nothing fresh has come for `abort_stale_s` ends the run
-at once (`partner_lost`), and the others are told: the run would step on what that lab's
-rig did seconds ago.
+really have. A partner from which nothing fresh has arrived for `abort_stale_s` (wall time
+since the last sample taken, or since step 0 if none came) ends the run at once
+(`partner_lost`), and the others are told: the run would step on what that lab's rig did
+seconds ago. Silence is judged by arrivals, not by the held sample's age, so partners that
+all run late together (a loaded host) are not taken for lost while their samples still come.
 """
 
 from __future__ import annotations
@@ -166,16 +168,19 @@ class SiteRun:
         step = self.coupling.receivers[link].step
         return max(now_ns - self._origin_ns - step * self._dt_ns, 0) / 1e9
 
-    def partner_lost(self, now_ns: int) -> str:
-        """Why the run must end because a partner went silent (nothing fresh from it for
-        abort_stale_s), or ""."""
+    def partner_lost(self, now_ns: int, wall_ns: int | None = None) -> str:
+        """Why the run must end because a partner went silent (nothing fresh arrived from it
+        for abort_stale_s), or "". `now_ns`: monotonic; `wall_ns`: the arrivals' clock
+        (time.time_ns(), as the data planes stamp them)."""
+        wall = time.time_ns() if wall_ns is None else wall_ns
         for ln in self.coupling.links_in:
-            age = self.age_s(ln.name, now_ns)
-            if age > self.abort_stale_s:
-                what = ("nothing arrived" if self.coupling.receivers[ln.name].step < 0
-                        else "nothing fresh")
+            rx = self.coupling.receivers[ln.name]
+            silent = ((wall - rx.taken_ns) / 1e9 if rx.taken_ns
+                      else (now_ns - self._origin_ns) / 1e9)
+            if silent > self.abort_stale_s:
+                what = "nothing arrived" if not rx.taken_ns else "nothing fresh"
                 return (f"partner lost: link {ln.name}: {what} from {ln.sender} for "
-                        f"{age:.2f} s (run.abort_stale_s {self.abort_stale_s:g} s)")
+                        f"{silent:.2f} s (run.abort_stale_s {self.abort_stale_s:g} s)")
         return ""
 
     async def _finish(

@@ -115,3 +115,38 @@ def test_an_fmu_step_failing_on_the_wall_clock_aborts_the_run_with_its_line(run,
     assert result.reason.startswith("vehicle_site.fmu: IdhilVehicle2.fmu: doStep failed at "
                                     "t = 0.200 s")
     assert int(result.stepped.sum()) == 20
+
+
+def test_a_partner_silent_for_the_stale_bound_ends_the_run_live_and_a_late_one_does_not():
+    """The vehicle's inbound links, judged by arrivals: a partner whose samples keep coming,
+    however late they are, is not lost; one from which nothing arrived for abort_stale_s is,
+    at once, and the reason names the link and the silent site."""
+    from idhil.runtime.links.envelope import Envelope, encode, name_id
+
+    case = case_study.build(config.parse({"run": {"window_s": [0.0, 10.0]}}))
+    site = case.site("vehicle")
+    plane = InProcessPlane(LoopScheduler(), {ln.name: ln.receiver for ln in case.links})
+    coupling = SiteCoupling(site, case.links, case.rests(), "c", 0, LoopScheduler(),
+                            plane.for_site("vehicle"))
+    sr = SiteRun(coupling, 0, abort_stale_s=2.0)
+    sr._origin_ns = 1_000 * 10**9  # step 0 at t = 1000 s (monotonic); arrivals on wall time
+    wall0 = 5_000 * 10**9
+
+    def arrive(signal: str, k: int, wall_ns: int) -> None:
+        ln = next(x for x in case.links if x.name == signal)
+        env = Envelope(name_id("c"), 0, name_id(signal), k, k, wall_ns, (0.0,) * len(ln.values))
+        coupling.receive(encode(env), wall_ns)
+
+    assert sr.partner_lost(sr._origin_ns + 1_900 * 10**6, wall0) == ""
+    assert sr.partner_lost(sr._origin_ns + 2_100 * 10**6, wall0).startswith(
+        "partner lost: link P_gen: nothing arrived from engine for 2.10 s")
+    for k in range(300):  # both partners a whole second late, but sending every step
+        t = wall0 + (k * 10 + 1000) * 10**6
+        coupling.inputs(k)  # the vehicle's own step k (the window samples must fit in)
+        arrive("P_gen", k, t)
+        arrive("P_batt", k, t)
+    last = wall0 + (299 * 10 + 1000) * 10**6
+    assert sr.partner_lost(sr._origin_ns + 4_000 * 10**6, last + 10**7) == ""
+    lost = sr.partner_lost(sr._origin_ns + 6_100 * 10**6, last + 2_050 * 10**6)
+    assert lost == ("partner lost: link P_gen: nothing fresh from engine for 2.05 s "
+                    "(run.abort_stale_s 2 s)")
