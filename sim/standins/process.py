@@ -13,6 +13,10 @@ import sys
 import time
 from dataclasses import dataclass, field
 
+# A fresh interpreter importing the plant models (scipy.signal) takes 2 s of CPU; on a
+# machine loaded well beyond its cores that was 9-17 s of wall time, past the 10 s allowed.
+START_TIMEOUT_S = 30.0
+
 
 @dataclass
 class StandinProcess:
@@ -23,7 +27,7 @@ class StandinProcess:
     proc: subprocess.Popen | None = None
     bound: dict[str, str] = field(default_factory=dict)  # asked URL -> bound address
 
-    def start(self, timeout_s: float = 10.0) -> StandinProcess:
+    def start(self, timeout_s: float = START_TIMEOUT_S) -> StandinProcess:
         cmd = [sys.executable, "-m", "idhil.runtime.cli", "standin", self.kind]
         for url in self.listen:
             cmd += ["--listen", url]

@@ -277,6 +277,67 @@ def test_a_site_killed(tmp_path, site, sig):
         assert len(ks) > 50 and ks == list(range(len(ks)))
 
 
+def test_a_frozen_device_trips_its_site_and_the_others_follow(tmp_path):
+    """The cycler stops answering mid-run (its process stopped, the line stays open): the
+    exchange times out, the battery site trips and tells the others, and the engine's dyno
+    is at its safe set point within a second of the freeze."""
+    frozen: list[int] = []
+
+    def inject(rig: Rig) -> None:
+        assert rig.cycler.proc is not None
+        frozen.append(time.time_ns())
+        os.kill(rig.cycler.proc.pid, signal.SIGSTOP)
+        time.sleep(2.0)
+        os.kill(rig.cycler.proc.pid, signal.SIGCONT)  # the stand-in must end cleanly
+
+    rig, result = run_campaign(tmp_path, inject)
+    check_unchanged_and_readable(rig, result)
+    assert "battery" in result["iterations"][1]["reason"]
+    evs = events(rig, 1, "battery")
+    assert any(e["kind"] == "trip" for e in evs), evs
+    check_limits(rig)
+    t, torque = setpoints(rig.root / "dyno.jsonl", "torque_nm")
+    engine_safe = t[(t >= frozen[0]) & (torque == 0.0)][0]
+    record_time("engine (after the cycler froze)", "dyno.jsonl", (engine_safe - frozen[0]) / 1e6)
+    assert engine_safe - frozen[0] < 1.0e9, (engine_safe - frozen[0]) / 1e9
+    assert np.all(torque[t > engine_safe] == 0.0)
+
+
+def test_a_pulled_link_ends_the_run_on_the_other_sites_within_the_stale_bound(tmp_path):
+    """The battery lab falls silent mid-run (its site process stopped: nothing leaves the lab
+    and its broker session stays open, as with a cable pulled at the lab's router): the
+    vehicle, receiving nothing from it for run.abort_stale_s (2 s), aborts at once and says
+    so; the engine's dyno is at its safe set point <= 0.5 s after that bound, while the
+    battery lab is still silent."""
+    pulled: list[int] = []
+    back: list[int] = []
+
+    def inject(rig: Rig) -> None:
+        battery = rig.sites.procs["battery"]
+        pulled.append(time.time_ns())
+        battery.send_signal(signal.SIGSTOP)
+        try:
+            time.sleep(3.5)
+        finally:
+            back.append(time.time_ns())
+            battery.send_signal(signal.SIGCONT)
+
+    rig, result = run_campaign(tmp_path, inject)
+    its = result["iterations"]
+    assert [i["aborted"] for i in its] == [False, True], its
+    assert "partner lost: link P_batt: nothing fresh from battery" in its[1]["reason"], its
+    check_limits(rig)
+    t, torque = setpoints(rig.root / "dyno.jsonl", "torque_nm")
+    engine_safe = t[(t >= pulled[0]) & (torque == 0.0)][0]
+    after_bound_ms = (engine_safe - pulled[0]) / 1e6 - 2000.0
+    record_time("engine (after the stale bound)", "dyno.jsonl", after_bound_ms)
+    assert engine_safe < back[0]  # while the link was still down
+    assert after_bound_ms <= 500.0, after_bound_ms
+    assert np.all(torque[t > engine_safe] == 0.0)
+    lost = [e for e in events(rig, 1, "vehicle") if e["kind"] == "abort"]
+    assert lost and lost[0]["cause"].startswith("partner lost"), lost
+
+
 def test_an_emergency_stop_from_the_operator(tmp_path):
     def inject(rig: Rig) -> None:
         subprocess.run([*IDHIL, "estop", "--broker", rig.broker.url, "--campaign", "faulty",
@@ -374,10 +435,21 @@ def test_an_emergency_stop_while_the_devices_are_readied_is_honoured(tmp_path):
                           "t_ns": time.time_ns()}).encode()
         publish(rig.broker.url, [("idhil/faulty/estop/operator", msg)])
 
-    rig, result = run_campaign(tmp_path, inject, when=lambda r: output_switched_on(r, 2))
+    pressed: list[float] = []
+
+    def press(rig: Rig) -> None:
+        pressed.append(time.time())
+        inject(rig)
+
+    rig, result = run_campaign(tmp_path, press, when=lambda r: output_switched_on(r, 2))
     its = result["iterations"]
     assert its[1]["aborted"] and "emergency stop" in its[1]["reason"], its
     check_limits(rig)
+    # Nothing switched on after the latch (the e-stop reaches the site within a second).
+    rows = [json.loads(x) for x in (rig.root / "cycler.jsonl").read_text().splitlines()]
+    on = [r["t_s"] for r in rows if r["name"] == "output" and r["value"] == 1.0
+          and r["accepted"]]
+    assert not [x for x in on if x > pressed[0] + 1.0], (on, pressed)
     # The cycler ends off and the dyno idle: nothing but safe values after the e-stop.
     _, current = setpoints(rig.root / "cycler.jsonl", "current_a")
     _, torque = setpoints(rig.root / "dyno.jsonl", "torque_nm")
