@@ -108,6 +108,25 @@ def busy_loops(n: int) -> list[subprocess.Popen]:
     return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
 
 
+def clear_latches(folder: Path, broker: str, stop: threading.Event) -> None:
+    """The bench's operator: a run that a trip ended latched an e-stop, which the campaign
+    waits on; it is counted as aborted, then cleared so the campaign goes on."""
+    cleared: set[Path] = set()
+    while not stop.wait(1.0):
+        for summary in folder.glob("iter-*/summary.json"):
+            if summary in cleared:
+                continue
+            try:
+                why = json.loads(summary.read_text()).get("reason", "")
+            except ValueError:  # being written
+                continue
+            cleared.add(summary)
+            if "emergency stop" in why:
+                subprocess.run([sys.executable, "-m", "idhil.runtime.cli", "estop", "--broker",
+                                broker, "--campaign", "load", "--clear"], check=False,
+                               capture_output=True, timeout=60)
+
+
 def measure_load(runs: int, busy: int) -> dict[str, Any]:
     """Part 1 (module docstring)."""
     from idhil.runtime.broker.mosquitto import Broker
@@ -128,11 +147,19 @@ def measure_load(runs: int, busy: int) -> dict[str, Any]:
                     f'dyno_can = "{dyno.address("can")}"\n'
                     f'[sites.battery]\ncycler = "serial://{cyc.address("serial")}"\n')
                 with SiteLauncher(cfg, broker.url, tmp):
-                    done = subprocess.run(
-                        [sys.executable, "-m", "idhil.runtime.cli", "campaign", str(cfg),
-                         "--realtime", "--broker", broker.url, "--auto", "--iterations",
-                         str(runs - 1), "--out", str(tmp), "--json"],
-                        capture_output=True, text=True, timeout=60 * runs + 120)
+                    stop = threading.Event()
+                    clearer = threading.Thread(target=clear_latches,
+                                               args=(tmp / "load", broker.url, stop))
+                    clearer.start()
+                    try:
+                        done = subprocess.run(
+                            [sys.executable, "-m", "idhil.runtime.cli", "campaign", str(cfg),
+                             "--realtime", "--broker", broker.url, "--auto", "--iterations",
+                             str(runs - 1), "--out", str(tmp), "--json"],
+                            capture_output=True, text=True, timeout=60 * runs + 120)
+                    finally:
+                        stop.set()
+                        clearer.join()
             if done.returncode != 0:
                 raise SystemExit(f"the campaign failed: {done.stderr.strip()[-2000:]}")
             its = json.loads(done.stdout)["iterations"]

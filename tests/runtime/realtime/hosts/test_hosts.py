@@ -103,12 +103,13 @@ def link_down(folders):
         camp = BedCampaign(bed, folder, CLOCKS, cycler=True)
         camp.start()
         coord = camp.coordinator(["--window", "0:8", "--iterations", "2"])
-        mcap = camp.out / camp.name / "iter-001" / "battery.mcap"  # made when run 1 arms
+        mcap = camp.out / camp.name / "iter-001" / "battery.mcap"  # made when run 1 starts
         end = time.monotonic() + 120
         while not mcap.exists():
             assert time.monotonic() < end and coord.poll() is None, camp.logs()
             time.sleep(0.05)
         time.sleep(1.5 + 1.0)  # the start margin (realtime.start_delay_s), then 1 s in
+        # (the file is opened once the start instant is known: the run is 1-2.5 s in)
         bed.link("battery", up=False)  # the battery lab's cable pulled
         time.sleep(3.0)
         bed.link("battery", up=True)
