@@ -8,8 +8,8 @@ the cycler stand-in in its own process (1 ms response time, as a device). pyvisa
 TCP_NODELAY off on a socket session, and refuses VI_ATTR_TCPIP_NODELAY there; so the write
 sits in the kernel until the stand-in's delayed ACK (about 40 ms on Linux) lets the query go.
 Rows: pyvisa-py as it comes, pyvisa-py with TCP_NODELAY set on its socket, and idhil's
-cycler driver (one line per step, Nagle off). Prints a table, writes
-bench/results/scpi_nodelay.json.
+cycler driver (one line per step, Nagle off). Prints a table, publishes
+docs/figures/scpi_nodelay.json and .md (bench/figures.py).
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import pyvisa
+from figures import conditions, conditions_line, publish
 
 from idhil.sim.standins.process import StandinProcess
 
@@ -84,12 +85,25 @@ def row(name: str, xs: list[float]) -> dict[str, Any]:
             "p50_ms": 1e3 * percentile(xs, 50), "p99_ms": 1e3 * percentile(xs, 99)}
 
 
+def markdown(data: dict) -> str:
+    """The table docs/benchmarks.md shows: a write + query step in each case."""
+    lines = ["| case | mean ms | p50 ms | p99 ms |", "|---|---|---|---|"]
+    for r in data["rows"]:
+        lines.append(f"| {r['case']} | {r['mean_ms']:.2f} | {r['p50_ms']:.2f} | "
+                     f"{r['p99_ms']:.2f} |")
+    lines += ["", f"{data['samples']} steps each against the cycler stand-in (1 ms response) "
+              "in its own process. " + conditions_line(data)]
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--samples", type=int, default=200)
     args = ap.parse_args()
-    with StandinProcess("cycler", ("tcp://127.0.0.1:0",)) as cyc:
+    # A loaded machine starts the stand-in's Python slowly: wait for it longer than tests do.
+    cyc = StandinProcess("cycler", ("tcp://127.0.0.1:0",)).start(timeout_s=120)
+    try:
         url = cyc.address("tcp")
         host, port = url.removeprefix("tcp://").rsplit(":", 1)
         resource = f"TCPIP::{host}::{port}::SOCKET"
@@ -99,6 +113,8 @@ def main() -> None:
                     pyvisa_steps(resource, args.samples, nodelay=True)),
                 row("idhil cycler driver, one line per step",
                     driver_steps(url, args.samples))]
+    finally:
+        cyc.stop()
     out = sys.stderr if args.json else sys.stdout
     print(f"SCPI step against the cycler stand-in (1 ms response), {args.samples} each",
           file=out)
@@ -106,9 +122,8 @@ def main() -> None:
     for r in rows:
         print(f"  {r['case']:52}{r['mean_ms']:9.2f}{r['p50_ms']:9.2f}{r['p99_ms']:9.2f}",
               file=out)
-    result = {"rows": rows}
-    (ROOT / "bench" / "results").mkdir(exist_ok=True)
-    (ROOT / "bench" / "results" / "scpi_nodelay.json").write_text(json.dumps(result, indent=1))
+    result = {"rows": rows, "samples": args.samples}
+    publish("scpi_nodelay", {**result, "conditions": conditions()}, markdown)
     if args.json:
         print(json.dumps(result))
 
