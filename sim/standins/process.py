@@ -47,6 +47,10 @@ class StandinProcess:
                 self.bound[parts[1]] = parts[2]
             elif parts[:1] == ["ready"]:
                 return self
+        # `with` never reaches __exit__ when this raises: end the process here, or it outlives
+        # the test that started it.
+        self.proc.kill()
+        self.proc.wait()
         raise RuntimeError(f"{self.kind} stand-in not ready within {timeout_s:g} s")
 
     def address(self, prefix: str) -> str:
