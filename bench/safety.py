@@ -35,7 +35,7 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
 FAULT_ROWS = {  # table row -> the fault-matrix test that injects it
-    "killed site (vehicle, SIGKILL)": "test_a_site_killed and vehicle-Signals.SIGKILL",
+    "killed site (vehicle, SIGKILL)": "test_a_site_killed and vehicle-9",  # 9: SIGKILL
     "frozen device (cycler stopped)": "test_a_frozen_device",
     "pulled link (battery lab silent)": "test_a_pulled_link",
     "e-stop (operator)": "test_an_emergency_stop_from_the_operator",
