@@ -14,12 +14,16 @@ nav:
   - Operator guide: operator-guide.md
   - Method: method.md
   - FMU vehicles: fmu.md
+  - FMU units and the predictor: fmu-units.md
   - Exports: exports.md
+  - Live view: live-view.md
+  - netcheck clocks: netcheck.md
   - Models: models.md
   - Safety: safety.md
   - Configuration reference: configuration.md
   - Architecture: architecture.md
   - Benchmarks: benchmarks.md
+  - Running the benches: benchmarks-running.md
   - Decisions: decisions.md
 validation:
   nav:

@@ -207,6 +207,13 @@ def build_parser() -> argparse.ArgumentParser:
                      "plot go (default: realtime.out/netcheck)")
     net.add_argument("--wait", type=float, default=60.0, metavar="S",
                      help="how long either end waits for the other, s")
+    net.add_argument("--clock", choices=("pingpong", "system"), default="pingpong",
+                     help="probing end: how the clocks' offset is known: pingpong (estimated "
+                     "NTP-style, default) or system (the lab keeps the clocks synchronised; "
+                     "offset taken as 0 within --clock-bound-ms)")
+    net.add_argument("--clock-bound-ms", type=float, metavar="B",
+                     help="probing end, with --clock system: how far apart the two clocks may "
+                     "be, ms")
     net.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
 
     rep = sub.add_parser("report", help="(re)generate report.html of a campaign folder")
@@ -217,6 +224,13 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--format", required=True, metavar="mdf|csv|parquet")
     exp.add_argument("--iteration", type=_nonneg_int, help="this run only (default: every run)")
     exp.add_argument("--out", help="where to write the files (default: DIR/export)")
+    exp.add_argument("--time", choices=("run", "cycle", "absolute"), default="run",
+                     help="time axis of t: run (k dt from the run's first step, default), "
+                     "cycle (the drive cycle's time: window start + k dt) or absolute (the "
+                     "wall instant of each step, from the run's recorded start)")
+    exp.add_argument("--window", type=_window, metavar="T0:T1",
+                     help="the steps whose drive-cycle time lies in [T0, T1) s alone (the "
+                     "cycle's time, as campaign --window takes it)")
     return parser
 
 
@@ -226,11 +240,14 @@ def configure_logging(args: argparse.Namespace) -> None:
     so that the live table and the final lines stay readable. IDHIL_LOG_LEVEL overrides."""
     unattended = args.command in ("run", "standin") or getattr(args, "realtime", False)
     level = os.environ.get("IDHIL_LOG_LEVEL", "INFO" if unattended else "WARNING").upper()
+    # The level applies to idhil's own loggers; the libraries underneath say only what goes
+    # wrong (numexpr, for one, announces its thread count at INFO when pandas imports it).
     logging.basicConfig(
-        level=getattr(logging, level, logging.INFO), stream=sys.stderr,
+        level=logging.WARNING, stream=sys.stderr,
         format="%(asctime)s.%(msecs)03d %(levelname)s %(name)s: %(message)s",
         datefmt="%Y-%m-%dT%H:%M:%S",
     )
+    logging.getLogger("idhil").setLevel(getattr(logging, level, logging.INFO))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

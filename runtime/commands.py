@@ -47,19 +47,29 @@ def run_campaign(camp: Campaign, iterations: int, as_json: bool) -> int:
     print(f"campaign {camp.root}", file=sys.stderr)
     table = LiveTable(tuple(camp.learners))
     camp.run(iterations, table)
+    from idhil.runtime.campaign import outcome
     from idhil.runtime.campaign.report import write_report
 
+    base = outcome.uncompensated(camp)  # one more run: the yardstick of the closing lines
+    outcome.save(camp.root, base)
+    camp.writer.flush()
     report = write_report(camp.root)
     result = camp.result()
+    result["uncompensated"] = base
     result["wall_total_s"] = time.perf_counter() - t0
-    red = result["reduction"]
-    if red is not None:
-        print(f"reduction after {len(result['iterations']) - 1} iterations: "
-              f"{red:.2%} (E/E0 {1 - red:.4f})", file=sys.stderr)
+    for line in outcome.closing_lines(base, result):
+        print(line, file=sys.stderr)
     print(f"report: {report}", file=sys.stderr)
+    camp.writer.flush()
+    print(f"records: {camp.root} ({folder_mb(camp.root):.0f} MB)", file=sys.stderr)
     if as_json:
         print(json.dumps(result))
     return 0
+
+
+def folder_mb(root: Path) -> float:
+    """What a campaign folder holds on disk, MB (1e6 bytes)."""
+    return sum(f.stat().st_size for f in root.rglob("*") if f.is_file()) / 1e6
 
 
 def demo(iterations: int, out: Path, as_json: bool) -> int:
@@ -223,6 +233,7 @@ def export(args: argparse.Namespace) -> int:
     from idhil.runtime.campaign.export import export_campaign
 
     out = Path(args.out) if args.out else None
-    for path in export_campaign(Path(args.dir), args.format, out, args.iteration):
+    for path in export_campaign(Path(args.dir), args.format, out, args.iteration, args.time,
+                                args.window):
         print(path)
     return 0

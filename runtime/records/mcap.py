@@ -38,10 +38,13 @@ every chunk to the disk, at the price of a blocking ``fsync`` (milliseconds on a
 the step loop every flush interval.
 
 Coupling instances are recorded as two messages, because in real time the two instances live
-in two processes: the sender records what it computed and sent (``coupling_sent_channel``),
-the receiver what it held, the correction it added and what it applied
-(``coupling_received_channel``). ``e(k) = c_sender(k) - c_receiver(k)`` is formed offline by
-joining the two sites' files on ``k``.
+in two processes: the sender records what it computed and sent (``coupling_sent_channel``:
+``sender``), the receiver what it held, the correction it added and what it applied
+(``coupling_received_channel``: ``held``, ``correction``, ``receiver``, ``age``, ``stale``).
+``e(k) = c_sender(k) - c_receiver(k)`` is formed offline by joining the two sites' files on
+``k``. The field names are coupling.npz's and the exports' (records.units.COUPLING_FIELDS);
+files written before they were (``value``, ``u``) are read back under the new names
+(``read_messages``).
 
 Not thread-safe: one recorder belongs to one step loop.
 """
@@ -54,19 +57,37 @@ import math
 import os
 import struct
 import time
+import zlib
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import Any, BinaryIO, Protocol
 
-from mcap.exceptions import EndOfFile
+from mcap.data_stream import RecordBuilder
+from mcap.exceptions import EndOfFile, McapError
 from mcap.opcode import Opcode
+from mcap.reader import make_reader
+from mcap.records import (
+    Attachment,
+    Chunk,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    McapRecord,
+    Message,
+    MessageIndex,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
 from mcap.records import Channel as McapChannel
-from mcap.records import Footer, Header, McapRecord, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.well_known import MessageEncoding, SchemaEncoding
-from mcap.writer import CompressionType, Writer
+from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 
 from idhil.runtime.records.units import DIMENSIONLESS, lookup
 
@@ -107,7 +128,8 @@ class McapRecorder:
     many. ``fsync`` additionally forces every closed chunk to the disk (see the module
     docstring). ``events`` is the channel ``event()`` writes to (default topic "/events"),
     ``source`` the name its foxglove.Log messages carry (the site). ``live``, if given, gets
-    every message too (see the module docstring).
+    every message too (see the module docstring). ``attachments`` ({name: (media type,
+    data)}) are written at the start, beside the metadata (e.g. the config the run used).
     """
 
     def __init__(
@@ -122,6 +144,7 @@ class McapRecorder:
         events: Channel | None = None,
         source: str = "idhil",
         live: LiveSink | None = None,
+        attachments: dict[str, tuple[str, bytes]] | None = None,
     ) -> None:
         if flush_interval_s <= 0:
             raise ValueError(f"flush_interval_s must be > 0, got {flush_interval_s}")
@@ -153,6 +176,9 @@ class McapRecorder:
         self._writer.start(profile=profile)
         if metadata:
             self._writer.add_metadata("idhil", dict(metadata))
+        now = time.time_ns()
+        for name, (media_type, data) in (attachments or {}).items():
+            self._writer.add_attachment(now, now, name, media_type, data)
         # Header and metadata on disk at once: a run killed before its first chunk still
         # leaves a file that says what it was.
         self._file.flush()
@@ -179,7 +205,7 @@ class McapRecorder:
         """Register a channel (its schema once per distinct schema); return its id for
         ``write``. Adding the same topic again with the same schema returns the same id."""
         self._check_open()
-        schema_bytes = json.dumps(ch.schema, separators=(",", ":"), sort_keys=True).encode()
+        schema_bytes = _schema_bytes(ch)
         key = (ch.schema_name, schema_bytes)
         known = self._topics.get(ch.topic)
         if known is not None:
@@ -366,20 +392,39 @@ def _records(path: Path) -> Iterator[McapRecord]:
             return
 
 
+# Field names of the coupling channels before they took coupling.npz's (idhil <= 0.x files):
+# schema name -> {old name: new name}.
+_RENAMED = {
+    "idhil.CouplingSent": {"value": "sender"},
+    "idhil.CouplingReceived": {"u": "correction", "value": "receiver"},
+}
+
+
+def _renamed(message: dict[str, Any], names: dict[str, str]) -> dict[str, Any]:
+    return {names.get(k, k): v for k, v in message.items()}
+
+
 def read_messages(
     path: Path, topics: set[str] | None = None
 ) -> Iterator[tuple[str, int, dict[str, Any]]]:
     """Yield ``(topic, log_time_ns, message)`` in the order written. Works on a file whose
     writer was killed: it reads front to back (no summary needed) and returns what the last
-    whole chunk holds."""
-    channels: dict[int, str] = {}
+    whole chunk holds. Coupling messages of files written before the fields took their
+    present names come back under those names."""
+    channels: dict[int, tuple[str, dict[str, str]]] = {}
+    renames: dict[int, dict[str, str]] = {}
     for record in _records(Path(path)):
         if isinstance(record, Message):
-            topic = channels[record.channel_id]
+            topic, names = channels[record.channel_id]
             if topics is None or topic in topics:
-                yield topic, record.log_time, json.loads(record.data)
+                msg = json.loads(record.data)
+                yield topic, record.log_time, _renamed(msg, names) if names else msg
         elif isinstance(record, McapChannel):
-            channels[record.id] = record.topic
+            channels[record.id] = (record.topic, renames.get(record.schema_id, {}))
+        elif isinstance(record, Schema):
+            props = json.loads(record.data or b"{}").get("properties", {})
+            old = _RENAMED.get(record.name, {})
+            renames[record.id] = {a: b for a, b in old.items() if a in props}
 
 
 def summarize(path: Path) -> dict[str, Any]:
@@ -430,14 +475,200 @@ def summarize(path: Path) -> dict[str, Any]:
     }
 
 
+def append_event(path: Path, log_time_ns: int, kind: str, cause: str, source: str,
+                 metadata: tuple[str, dict[str, str]] | None = None, **fields: Any) -> None:
+    """Append a foxglove.Log event (and a metadata record) to a file another process wrote
+    and closed, e.g. the run's verdict once the coordinator has decided it. MCAP has no
+    append. A finished file keeps its data section byte for byte: the new records follow it
+    in a chunk of their own, and the summary is the old one with them added (`_append_tail`,
+    milliseconds). A file without a summary (its writer was killed) or without a foxglove.Log
+    channel is copied record by record, up to its last whole record, into a new one that ends
+    with the event (`_copy`, seconds for a long run). Either is written beside the file and
+    renamed over it, so a reader never sees half of it."""
+    path = Path(path)
+    sec, nsec = divmod(max(0, log_time_ns), 1_000_000_000)
+    message = {"timestamp": {"sec": sec, "nsec": nsec}, "level": event_level(kind),
+               "message": f"{kind}: {cause}", "name": source, "file": "", "line": 0,
+               "kind": kind, "cause": cause, **fields}
+    data = json.dumps(_finite(message), separators=(",", ":"), default=_jsonable).encode()
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        with open(path, "rb") as src, open(tmp, "wb") as f:
+            if not _append_tail(src, f, log_time_ns, data, metadata):
+                f.seek(0)
+                f.truncate()
+                _append_copy(path, f, log_time_ns, data, metadata)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _append_copy(path: Path, f: BinaryIO, log_time_ns: int, data: bytes,
+                 metadata: tuple[str, dict[str, str]] | None) -> None:
+    w = Writer(f, compression=CompressionType.ZSTD, enable_crcs=True)
+    events = _copy(path, w)
+    if events is None:
+        events = w.register_channel(
+            "/events", MessageEncoding.JSON,
+            w.register_schema("foxglove.Log", SchemaEncoding.JSONSchema,
+                              _schema_bytes(events_channel(""))))
+    w.add_message(events, log_time_ns, data, log_time_ns)
+    if metadata is not None:
+        w.add_metadata(metadata[0], metadata[1])
+    w.finish()
+
+
+_FOOTER_LEN = 9 + 8 + 8 + 4  # opcode, length, summary start, summary offset start, crc
+_DATA_END_LEN = 9 + 4
+
+
+def _append_tail(src: BinaryIO, f: BinaryIO, log_time_ns: int, data: bytes,
+                 metadata: tuple[str, dict[str, str]] | None) -> bool:
+    """Write into `f` the finished MCAP `src` with a chunk holding one message (`data`, on
+    its foxglove.Log channel) and a metadata record added after its data section, and its
+    summary rebuilt with them; False (nothing usable written) for a file without a footer,
+    a summary, statistics or a foxglove.Log channel."""
+    size = src.seek(0, io.SEEK_END)
+    if size < _MAGIC_LEN * 2 + _FOOTER_LEN + _DATA_END_LEN:
+        return False
+    src.seek(size - _MAGIC_LEN - _FOOTER_LEN)
+    tail = src.read(_FOOTER_LEN)
+    if tail[0] != Opcode.FOOTER:
+        return False
+    summary_start = struct.unpack_from("<Q", tail, 9)[0]
+    data_end = summary_start - _DATA_END_LEN
+    if summary_start == 0 or data_end < _MAGIC_LEN:
+        return False
+    src.seek(data_end)
+    if src.read(1)[0] != Opcode.DATA_END:
+        return False
+    src.seek(0)
+    try:
+        summary = make_reader(src).get_summary()
+    except (McapError, ValueError, struct.error):
+        return False
+    logs = [c.id for c in (summary.channels.values() if summary else ())
+            if summary.schemas.get(c.schema_id) is not None
+            and summary.schemas[c.schema_id].name == "foxglove.Log"]
+    if summary is None or summary.statistics is None or not logs:
+        return False
+    channel = logs[0]
+    src.seek(0)
+    _copy_bytes(src, f, data_end)
+
+    st = summary.statistics
+    body = RecordBuilder()
+    Message(channel, log_time_ns, data, log_time_ns,
+            st.channel_message_counts.get(channel, 0) + 1).write(body)
+    chunk_data = body.end()
+    tail_records = RecordBuilder()
+    Chunk("", chunk_data, log_time_ns, log_time_ns, zlib.crc32(chunk_data),
+          len(chunk_data)).write(tail_records)
+    chunk_length = tail_records.count
+    MessageIndex(channel, [(log_time_ns, 0)]).write(tail_records)
+    index_length = tail_records.count - chunk_length
+    chunk_index = ChunkIndex(chunk_length, data_end, "", len(chunk_data), log_time_ns,
+                             index_length, {channel: data_end + chunk_length}, log_time_ns,
+                             len(chunk_data))
+    metadata_indexes = list(summary.metadata_indexes)
+    if metadata is not None:
+        start = tail_records.count
+        Metadata(metadata[0], metadata[1]).write(tail_records)
+        metadata_indexes.append(MetadataIndex(data_end + start, tail_records.count - start,
+                                              metadata[0]))
+    DataEnd(0).write(tail_records)  # 0: the data section's CRC is not given
+    f.write(tail_records.end())
+
+    counts = dict(st.channel_message_counts)
+    counts[channel] = counts.get(channel, 0) + 1
+    stats = Statistics(
+        attachment_count=st.attachment_count, channel_count=st.channel_count,
+        channel_message_counts=counts, chunk_count=st.chunk_count + 1,
+        message_count=st.message_count + 1,
+        message_end_time=max(st.message_end_time, log_time_ns),
+        message_start_time=(min(st.message_start_time, log_time_ns) if st.message_count
+                            else log_time_ns),
+        metadata_count=st.metadata_count + (metadata is not None),
+        schema_count=st.schema_count)
+    groups = [(Opcode.SCHEMA, list(summary.schemas.values())),
+              (Opcode.CHANNEL, list(summary.channels.values())),
+              (Opcode.STATISTICS, [stats]),
+              (Opcode.CHUNK_INDEX, [*summary.chunk_indexes, chunk_index]),
+              (Opcode.ATTACHMENT_INDEX, list(summary.attachment_indexes)),
+              (Opcode.METADATA_INDEX, metadata_indexes)]
+    new_start = f.tell()
+    out = RecordBuilder()
+    offsets = []
+    for opcode, records in groups:
+        begin = out.count
+        for r in records:
+            r.write(out)
+        if records:
+            offsets.append(SummaryOffset(opcode, new_start + begin, out.count - begin))
+    offset_start = new_start + out.count
+    for o in offsets:
+        o.write(out)
+    Footer(new_start, offset_start, 0).write(out)  # 0: the summary's CRC is not given
+    f.write(out.end())
+    f.write(MCAP0_MAGIC)
+    return True
+
+
+def _copy_bytes(src: BinaryIO, f: BinaryIO, n: int) -> None:
+    while n > 0:
+        block = src.read(min(n, 1 << 20))
+        if not block:
+            raise ValueError("file ended early")
+        f.write(block)
+        n -= len(block)
+
+
+def _copy(path: Path, w: Writer) -> int | None:
+    """Every record of `path` into writer `w` (started with the file's profile); returns
+    the new id of its foxglove.Log channel, if it has one."""
+    schemas: dict[int, int] = {}
+    schema_names: dict[int, str] = {}
+    channels: dict[int, int] = {}
+    events = None
+    started = False
+    for record in _records(path):
+        if isinstance(record, Header):
+            w.start(profile=record.profile, library=record.library)
+            started = True
+        elif isinstance(record, Schema) and record.id not in schemas:
+            schemas[record.id] = w.register_schema(record.name, record.encoding, record.data)
+            schema_names[record.id] = record.name
+        elif isinstance(record, McapChannel) and record.id not in channels:
+            channels[record.id] = w.register_channel(
+                record.topic, record.message_encoding, schemas.get(record.schema_id, 0),
+                dict(record.metadata))
+            if schema_names.get(record.schema_id) == "foxglove.Log":
+                events = channels[record.id]
+        elif isinstance(record, Message):
+            w.add_message(channels[record.channel_id], record.log_time, record.data,
+                          record.publish_time, record.sequence)
+        elif isinstance(record, Metadata):
+            w.add_metadata(record.name, dict(record.metadata))
+        elif isinstance(record, Attachment):
+            w.add_attachment(record.create_time, record.log_time, record.name,
+                             record.media_type, record.data)
+    if not started:
+        w.start(profile="idhil")
+    return events
+
+
+def _schema_bytes(ch: Channel) -> bytes:
+    return json.dumps(ch.schema, separators=(",", ":"), sort_keys=True).encode()
+
+
 # --- the channels the sites record ---------------------------------------------------------
 
 # foxglove.Log levels (Foxglove's well-known schema), and the level each event kind is shown at.
 LOG_LEVELS = {"UNKNOWN": 0, "DEBUG": 1, "INFO": 2, "WARNING": 3, "ERROR": 4, "FATAL": 5}
 _EVENT_LEVELS = {
-    **dict.fromkeys(("trip", "estop", "abort", "error"), LOG_LEVELS["ERROR"]),
-    **dict.fromkeys(("hold", "ramp", "clamp", "stale", "overrun", "warning", "announced"),
-                    LOG_LEVELS["WARNING"]),
+    **dict.fromkeys(("trip", "estop", "abort", "aborted", "error"), LOG_LEVELS["ERROR"]),
+    **dict.fromkeys(("hold", "ramp", "clamp", "stale", "overrun", "warning", "announced",
+                     "degraded"), LOG_LEVELS["WARNING"]),
 }
 
 
@@ -508,7 +739,7 @@ def coupling_sent_channel(site: str, signal: str) -> Channel:
         "Sender instance of a coupling variable at step k.",
         {
             **_step_fields(),
-            "value": _number("c_sender(k), as computed and sent", _unit(signal)),
+            "sender": _number("c_sender(k), as computed and sent", _unit(signal)),
             "seq": _integer("sequence number of the sample sent"),
         },
     )
@@ -519,13 +750,13 @@ def coupling_received_channel(site: str, signal: str) -> Channel:
     unit = _unit(signal)
     return _channel(
         f"/{site}/coupling/{signal}/received", "idhil.CouplingReceived",
-        "Receiver instance of a coupling variable at step k; held and value are left out "
+        "Receiver instance of a coupling variable at step k; held and receiver are left out "
         "until a first sample has arrived.",
         {
             **_step_fields(),
             "held": _number("newest sample held (zero-order hold)", unit),
-            "u": _number("feedforward correction u(k) added", unit),
-            "value": _number("c_receiver(k) = held + u, applied", unit),
+            "correction": _number("feedforward correction u(k) added", unit),
+            "receiver": _number("c_receiver(k) = held + correction, applied", unit),
             "age": _integer("k minus the held sample's step tag", "steps"),
             "stale": _flag("held sample older than the staleness limit"),
         },

@@ -86,7 +86,8 @@ def test_an_estop_during_readying_stops_it_before_anything_is_switched_on(run):
             asked: list[bool] = []
 
             def may_energize() -> bool:  # the e-stop latched during readying: no
-                asked.append(c.device.remote)
+                device = (c, d)[len(asked)].device  # the cycler's readying, then the dyno's
+                asked.append(device.remote)
                 return False
 
             with pytest.raises(ReadyingStopped, match="before switching the output on"):
