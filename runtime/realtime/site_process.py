@@ -76,6 +76,8 @@ RECORD_BACKOFF = Backoff(initial_s=0.2, factor=1.5, max_s=2.0, attempts=20)  # ~
 # How long past the coordinator's own bound (realtime.ready_timeout_s) an armed site waits
 # for the start before it gives up on its own: the coordinator may have gone.
 BARRIER_GRACE_S = 5.0
+# The hold's last exchange at rest ends this long before step 0, so none is in flight then.
+HOLD_LEAD_S = 0.05
 
 
 @dataclass
@@ -455,7 +457,8 @@ class SiteProcess:
         barrier = _Barrier(p.arm.iteration)
         self.barrier = barrier
         bound = p.case.cfg.realtime.ready_timeout_s + BARRIER_GRACE_S
-        hold = asyncio.create_task(p.adapter.hold(barrier.go)) if p.adapter else None
+        released = asyncio.Event()
+        hold = asyncio.create_task(p.adapter.hold(released)) if p.adapter else None
         try:
             if self.latched is None and not self.stop.is_set():
                 await self.status("armed", iteration=p.arm.iteration)
@@ -463,9 +466,19 @@ class SiteProcess:
                     await asyncio.wait_for(barrier.go.wait(), bound)
                 except TimeoutError:
                     barrier.reason = f"no start command within {bound:g} s of arming"
+            if barrier.start_at_ns is not None and not barrier.reason:
+                # Hold on until just before step 0: the start delay is no silence for the
+                # device's own watchdog (the dyno's CAN timeout is shorter than it).
+                start = barrier.start_at_ns + p.arm.offsets_ns.get(self.name, 0)
+                lead_s = (start - time.time_ns()) / 1e9 - HOLD_LEAD_S
+                barrier.go.clear()  # an abort or an e-stop sets it again
+                if lead_s > 0 and self.latched is None:
+                    with contextlib.suppress(TimeoutError):
+                        await asyncio.wait_for(barrier.go.wait(), lead_s)
         finally:
             self.barrier = None
             barrier.go.set()
+            released.set()
             if hold is not None:
                 await hold
         if barrier.start_at_ns is None or barrier.reason:
