@@ -21,6 +21,7 @@ nav:
   - Operator console: console.md
   - netcheck clocks: netcheck.md
   - Models: models.md
+  - Safety: safety.md
   - Configuration reference: configuration.md
   - Architecture: architecture.md
   - Security: security.md

@@ -20,7 +20,13 @@ Refusals other than the range are what no genuine sender makes: `FORGERY` names 
 run with any is not learned from (records.verdict).
 
 A refused sample changes nothing the receiver holds; the reason goes back to the caller,
-which counts it. At step k the receiver reads the held values and their age k - step tag
+which counts it. A sample whose sequence number arrived before is a replay (or a network
+duplicate): it is discarded and counted as "duplicate", and kept out of the arrival log, so
+that a replay seconds later does not show as a delay of seconds in the link's statistics.
+A path measurement (`idhil netcheck`), where a duplicate is what the network did, keeps them
+(`refuse_duplicates=False`: logged and counted as reordered).
+
+At step k the receiver reads the held values and their age k - step tag
 (k + 1 before the first sample: a link that delivers nothing grows stale like one that
 stopped). Every arrival is logged (step tag, one-way delay corrected by the estimated clock
 offset between the sites, taken or not) for the record and `links.stats`.
@@ -40,6 +46,7 @@ ACCEPTED = ""
 REORDERED = "reordered"
 CONFLICT = "conflict"
 FORGERY = ("step_window", "seq_window", CONFLICT)  # refusals no genuine sender causes
+DUPLICATE = "duplicate"
 
 
 @dataclass(frozen=True)
@@ -57,10 +64,12 @@ class Receiver:
     rest: tuple[float, ...]  # what is held before the first sample arrives
     stale_steps: int = 50
     clock_offset_ns: int = 0  # receiver clock minus sender clock
+    refuse_duplicates: bool = True  # a sequence number seen before: a replay (docstring)
     rules: AcceptRules = field(default_factory=AcceptRules)
     values: tuple[float, ...] = ()
     step: int = -1  # step tag of the held sample (-1: none yet)
     seq: int = -1
+    taken_ns: int = 0  # arrival instant of the held sample (the caller's clock; 0: none)
     now: int = -1  # the receiver's own step: the last one it read
     # The sample read before the one read now (a predictor's second point): what was held at
     # the last read that held something else.
@@ -74,6 +83,7 @@ class Receiver:
     # What was offered for recent steps and sequence numbers (conflict check).
     _by_step: dict[int, tuple[int, tuple[float, ...]]] = field(default_factory=dict)
     _by_seq: dict[int, int] = field(default_factory=dict)
+    _seen: set[int] = field(default_factory=set)  # sequence numbers that arrived
 
     def __post_init__(self) -> None:
         if not self.values:
@@ -82,10 +92,15 @@ class Receiver:
 
     def offer(self, env: Envelope, arrival_ns: int) -> str:
         """Take a sample if it is plausible and newer than the one held. Returns "" (taken),
-        "reordered" (older than the one held, discarded) or the reason it was refused."""
+        "reordered" (older than the one held, discarded), "duplicate" (its sequence number
+        came before: a replay) or the reason it was refused."""
         why = self.refusal(env, arrival_ns) or self._conflict(env)
         if why:
             return why
+        if self.refuse_duplicates:
+            if env.seq in self._seen:
+                return DUPLICATE
+            self._seen.add(env.seq)
         self._steps.append(env.step)
         self._delays.append((arrival_ns - self.clock_offset_ns - env.origin_ns) / 1e6)
         if env.seq <= self.seq:
@@ -93,6 +108,7 @@ class Receiver:
             return REORDERED
         self._taken.append(True)
         self.seq, self.step, self.values = env.seq, env.step, env.values
+        self.taken_ns = arrival_ns
         return ACCEPTED
 
     def refusal(self, env: Envelope, arrival_ns: int | None = None) -> str:

@@ -8,11 +8,13 @@ from idhil.runtime.links.envelope import Envelope
 from idhil.runtime.links.receiver import (
     ACCEPTED,
     CONFLICT,
+    DUPLICATE,
     FORGERY,
     REORDERED,
     AcceptRules,
     Receiver,
 )
+from idhil.runtime.links.stats import link_stats
 
 
 def env(seq: int, step: int, *values: float, origin: int = 0) -> Envelope:
@@ -98,9 +100,26 @@ def test_a_sample_that_conflicts_with_one_offered_for_its_step_or_seq_is_refused
     rx = receiver()
     rx.read(20)
     assert rx.offer(env(10, 10, 5.0), 1) == ACCEPTED
-    assert rx.offer(env(10, 10, 5.0), 2) == REORDERED  # the network's duplicate: identical
+    assert rx.offer(env(10, 10, 5.0), 2) == DUPLICATE  # the network's duplicate: identical
     assert rx.offer(env(10, 10, 6.0), 3) == CONFLICT  # same step, other value
     assert rx.offer(env(9, 10, 5.0), 4) == CONFLICT  # same step, other sequence number
     assert rx.offer(env(10, 12, 5.0), 5) == CONFLICT  # a sequence number used for step 10
     assert rx.values == (5.0,) and rx.step == 10
     assert CONFLICT in FORGERY and "range" not in FORGERY
+
+
+def test_a_replayed_sample_is_counted_as_a_duplicate_and_kept_out_of_the_delay_figures():
+    """A captured sample sent again 1.7 s later: discarded, and the link's delay statistics
+    are those of the genuine arrivals (p99 and max of 2 ms, not 1700)."""
+    import numpy as np
+
+    rx = receiver()
+    rx.read(9)
+    for seq in range(10):
+        assert rx.offer(env(seq, seq, origin=seq * 10_000_000), seq * 10_000_000 + 2_000_000
+                        ) == ACCEPTED
+    assert rx.offer(env(3, 3, origin=30_000_000), 1_730_000_000) == DUPLICATE
+    assert rx.values == (1.0,) and rx.step == 9  # the replay changed nothing held
+    held = np.arange(10)
+    st = link_stats(10, held, rx.arrivals(), 0.01, 5)
+    assert st.received == 10 and st.delay_max_ms == st.delay_p99_ms == 2.0
