@@ -14,7 +14,7 @@ pytestmark = pytest.mark.slow  # a real-time campaign: site processes and a real
 IDHIL = [sys.executable, "-m", "idhil.runtime.cli"]
 LOG_LINE = re.compile(r"^\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\.\d{3} [A-Z]+ (\S+): ")
 # What idhil prints on stderr itself: the campaign's header, the live table's head, rows
-# and notes, the real-time progress line, the report's path.
+# and notes, the real-time progress line, the report's path, how to press the e-stop.
 OWN_LINES = [re.compile(p) for p in (
     r"^real-time campaign \S+ \(local sites\)$",
     r"^\s+iter\s+E/E0\s",
@@ -22,6 +22,9 @@ OWN_LINES = [re.compile(p) for p in (
     r"^  (run \d+ aborted|guard|warning): ",
     r"^run \d+: step \d+/\d+ ",
     r"^report: \S+report\.html$",
+    r"^e-stop: idhil estop \S+estop\.toml$",  # how to press on the private broker
+    r"^live view of \w+: ",
+    r"^operator console: ",
 )]
 
 

@@ -90,7 +90,9 @@ def console_campaign(tmp: Path, iterations: int, window_s: float = 4.0, auto: bo
         cfg = tmp / "console.toml"
         cfg.write_text(
             f'[run]\nwindow_s = [0.0, {window_s}]\n[campaign]\nname = "{NAME}"\n'
-            f'[ilc]\nsignals = ["P_batt_des"]\npredictor = "none"\n{devices}{extra}')
+            f'[ilc]\nsignals = ["P_batt_des"]\npredictor = "none"\n'
+            # The test's own anonymous broker on loopback (realtime.trust): rigs may arm.
+            f'[realtime]\nallow_unauthenticated = true\n{devices}{extra}')
         port = free_port()
         with SiteLauncher(cfg, broker.url, tmp) as sites:
             cmd = [*IDHIL, "campaign", str(cfg), "--realtime", "--broker", broker.url,
