@@ -299,7 +299,10 @@ def _deployment(cfg: Config) -> None:
     if rt.data_plane == DataPlaneKind.UDP:
         missing = [s for s in SIGNALS if s not in rt.udp_ports]
         _need(not missing, "realtime.udp_ports", f"no port for {', '.join(missing)}")
-    if rt.data_plane == DataPlaneKind.UDP and not rt.udp_key_file and not rt.link_keys:
+    # The operator's coordinator sends and receives no samples (it holds no link keys by
+    # design, broker.secure): each site checks its own keys with the config it arms with.
+    if rt.data_plane == DataPlaneKind.UDP and not rt.udp_key_file and not rt.link_keys \
+            and rt.username != "operator":
         beyond = sorted(h for h in rt.udp_hosts.values() if not _loopback(h))
         _need(not beyond, "realtime.link_keys",
               f"UDP samples to {', '.join(beyond)} must be authenticated: give each link's "

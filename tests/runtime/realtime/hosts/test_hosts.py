@@ -168,13 +168,7 @@ def test_offsets_are_re_estimated_during_a_run_and_the_drift_reported(skewed):
         assert np.isfinite(sync[site]["drift_ppm"])
 
 
-LINK_DOWN_BED = pytest.mark.xfail(
-    reason="the link_down bed's broker exits at start since the per-link keys and the "
-           "readiness barrier landed together (2026-12-21); to be fixed first",
-    strict=False)
-
-
-@pytest.mark.parametrize("plane", ["mqtt", pytest.param("udp", marks=LINK_DOWN_BED)])
+@pytest.mark.parametrize("plane", ["mqtt", "udp"])
 def test_recorded_one_way_delays_are_corrected_for_the_clock_offsets_and_say_so(
         plane, request):
     root, *_ = request.getfixturevalue("skewed" if plane == "mqtt" else "link_down")
@@ -209,7 +203,6 @@ def test_the_run_agrees_with_lockstep_within_the_one_host_bounds(skewed):
     assert got.within_bounds(), got.as_dict()
 
 
-@LINK_DOWN_BED
 def test_a_namespace_whose_link_goes_down_mid_run_trips_safely_and_the_next_run_arms(
         link_down):
     root, result, cycler_log = link_down
