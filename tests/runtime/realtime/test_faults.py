@@ -638,6 +638,8 @@ def test_a_site_that_answers_no_clock_ping_is_not_armed(tmp_path):
         cfg.write_text(
             f'[run]\nwindow_s = [0.0, 4.0]\n[campaign]\nname = "faulty"\n'
             f'[ilc]\nsignals = ["P_batt_des"]\n'
+            # The test's anonymous broker on loopback: rigs may arm over it (realtime.trust).
+            f'[realtime]\nallow_unauthenticated = true\n'
             f'[sites.engine]\ndyno_ak = "{dyno.address("tcp")}"\n'
             f'dyno_can = "{dyno.address("can")}"\n'
             f'[sites.battery]\ncycler = "serial://{cyc.address("serial")}"\n')
