@@ -10,6 +10,9 @@ from idhil.runtime.config.toml import to_table
 # What travels in the arm command (or is each machine's own business) and may differ.
 RUN_PARAMETERS = (
     "run.seed", "run.window_s", "network.", "ilc.", "campaign.", "realtime.", "sites.",
+    # Where the FMU file lives on each machine: a relative path is resolved from each config
+    # file's folder, so the same layout names the same FMU by other absolute paths.
+    "vehicle_site.fmu",
 )
 
 

@@ -414,7 +414,8 @@ class SiteProcess:
         """The run's config, coupling, clock and device; None if it cannot start (said)."""
         cfg = arm.config()
         # The coordinator's config with this machine's own deployment keys (devices, broker).
-        cfg = replace(cfg, sites=self.cfg.sites, realtime=self.cfg.realtime)
+        cfg = replace(cfg, sites=self.cfg.sites, realtime=self.cfg.realtime,
+                      vehicle_site=replace(cfg.vehicle_site, fmu=self.cfg.vehicle_site.fmu))
         try:
             case = build(cfg, rigs=True, run_index=arm.iteration)  # run m's rig conditions
             case.probe((self.name,))  # a model that can fail only when run (an FMU) steps once
