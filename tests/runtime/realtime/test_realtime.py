@@ -148,13 +148,17 @@ def test_a_realtime_run_records_its_time_base_and_units_and_exports_to_mdf4(loca
     (path,) = export_campaign(root, "mdf", tmp_path, iteration=1)
     summary = json.loads((root / "iter-001" / "summary.json").read_text())
     armed = int(summarize(root / "iter-001" / "battery.mcap")["metadata"]["idhil"]["start_at_ns"])
-    assert summary["start_ns"] == armed and summary["start_clock"].startswith("real-time start")
+    # The site records step 0's instant on its own clock (the coordinator's start instant
+    # plus the site's estimated offset, realtime.site_process); on one host that is well
+    # under a millisecond.
+    assert abs(summary["start_ns"] - armed) < 1_000_000
+    assert summary["start_clock"].startswith("real-time start")
     with MDF(path) as mdf:
         soc = mdf.get("battery.SOC", ignore_invalidation_bits=True)
         assert soc.unit == "-"
         np.testing.assert_array_equal(soc.samples, archive.sites["battery"].signal("SOC"))
         # The header's start is the instant the coordinator armed step 0 for (to the us).
-        assert abs(mdf.header.start_time.timestamp() * 1e9 - armed) < 1e3
+        assert abs(mdf.header.start_time.timestamp() * 1e9 - summary["start_ns"]) < 1e3
         assert "real-time start" in mdf.header.description
     with (root / "iter-001" / "battery.mcap").open("rb") as f:
         schemas = make_reader(f).get_summary().schemas.values()
