@@ -41,6 +41,7 @@ from idhil.runtime.realtime.run_plan import ArmCommand
 from idhil.runtime.realtime.site_recorder import SiteRecorder
 from idhil.runtime.records.live_view import LiveView
 from idhil.runtime.sites.case_study import build
+from idhil.runtime.sites.coupling import ReceivedSample, SentSample
 
 REPO = Path(__file__).resolve().parents[1]
 CLIENT = """
@@ -66,7 +67,7 @@ def quantile(xs: list[int], q: float) -> float:
 async def run_case(seconds: float, live: LiveView | None, watched: bool, every: int) -> dict:
     case = build(config.default())
     site = case.site("vehicle")
-    arm = ArmCommand("bench", 0, time.time_ns(), {}, "", {})
+    arm = ArmCommand("bench", 0, {}, "", {})
     steps = round(seconds / site.dt)
     clock = FixedStepClock(ClockConfig(dt_s=site.dt), steps=steps)
     client = None
@@ -80,11 +81,11 @@ async def run_case(seconds: float, live: LiveView | None, watched: bool, every: 
             await asyncio.to_thread(client.stdout.readline)  # subscribed
             await asyncio.sleep(0.5)
         outputs = tuple(float(i) * 1234.5 for i in range(len(site.output_names)))
-        received = [(ln.name, 1.0e4, 10.0, 7, False) for ln in rec.links_in]
+        received = [ReceivedSample(ln.name, 1.0e4, 10.0, 7, False) for ln in rec.links_in]
         spent: list[int] = []
         cpu0, wall0 = time.process_time_ns(), time.monotonic_ns()
         async for k in clock.ticks():
-            sent = [(ln.name, 2.0e4 + k, k) for ln in rec.links_out]
+            sent = [SentSample(ln.name, 2.0e4 + k, k) for ln in rec.links_out]
             t0 = time.perf_counter_ns()
             rec.step(k, time.time_ns(), outputs, received, sent)
             for ln in rec.links_in:
