@@ -28,18 +28,18 @@ class ConfigError(UserError, ValueError):
     """A configuration value that cannot be used; the message starts with the dotted key."""
 
 
-def read_toml(path: str | Path) -> dict[str, Any]:
-    """The table of a TOML file; ConfigError naming the file if it is missing, unreadable or
-    not TOML."""
+def read_toml(path: str | Path, what: str = "config file") -> dict[str, Any]:
+    """The table of a TOML file; ConfigError naming it (`what` and its path) if it is
+    missing, unreadable or not TOML."""
     p = Path(path)
     try:
         return tomllib.loads(p.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise ConfigError(f"config file {p} does not exist") from None
+        raise ConfigError(f"{what} {p} does not exist") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"config file {p} cannot be read: {exc}") from None
+        raise ConfigError(f"{what} {p} cannot be read: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"config file {p} is not valid TOML: {exc}") from None
+        raise ConfigError(f"{what} {p} is not valid TOML: {exc}") from None
 
 
 def from_table(cls: type[T], table: dict[str, Any], base: T | None = None, path: str = "") -> T:

@@ -14,14 +14,13 @@ from __future__ import annotations
 import copy
 import itertools
 import json
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from idhil.runtime.config import schema as config_mod
 from idhil.runtime.config.schema import Config
-from idhil.runtime.config.toml import ConfigError, to_table
+from idhil.runtime.config.toml import ConfigError, read_toml, to_table
 
 TOP_KEYS = ("base", "name", "iterations", "replays", "out", "set", "grid", "case")
 
@@ -84,14 +83,7 @@ class SweepSpec:
 def load(path: str | Path) -> SweepSpec:
     """Read and check a SWEEP.toml; ConfigError (one line, naming the file) otherwise."""
     p = Path(path)
-    try:
-        table = tomllib.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"sweep file {p} does not exist") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"sweep file {p} cannot be read: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"sweep file {p} is not valid TOML: {exc}") from None
+    table = read_toml(p, "sweep file")
     try:
         return parse(table, p.stem, p.parent)
     except ConfigError as exc:
